@@ -1,0 +1,1 @@
+"""pbdlab recorder."""

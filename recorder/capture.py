@@ -1,0 +1,300 @@
+"""Capture: zenoh samples -> raw MCAP, with nothing lost and nothing decoded on the hot path.
+
+The subscriber callback only appends ``(receive time, sample)`` to a deque; one writer thread
+files batches into the MCAP file and flushes a chunk at least every ``flush_interval_s``, so a
+killed recorder loses at most that much. Zenoh's default congestion control (DROP) loses
+bursts; our publishers use BLOCK, so the subscriber must never block and never drop.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO
+
+import zenoh
+
+import schemas
+from recorder.errors import RecordingError
+from recorder.raw import RawWriter, StreamStats, metadata_json, open_output
+
+INFO_TIMEOUT_S = 2.0
+
+
+@dataclass(frozen=True)
+class CaptureConfig:
+    """What to record, where, and when to stop."""
+
+    out: Path
+    keys: str = "pbd/**"
+    duration_s: float | None = None
+    until_stop: bool = False
+    flush_interval_s: float = 0.5
+    stop_grace_s: float = 1.0
+
+
+@dataclass
+class CaptureStatus:
+    """A snapshot for the status line and the exit summary."""
+
+    elapsed_s: float
+    messages: int
+    rate_hz: float
+    queued: int
+    quarantined: int
+    streams: list[StreamStats]
+    expected: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def gaps(self) -> int:
+        return sum(s.gaps for s in self.streams)
+
+    def missing(self) -> dict[str, int]:
+        """Per key, samples the publishers announced (STOP) that this recording lacks."""
+        got = {s.key: s.messages + s.quarantined for s in self.streams}
+        return {k: n - got.get(k, 0) for k, n in self.expected.items() if n > got.get(k, 0)}
+
+
+class Capture:
+    """Records ``cfg.keys`` from ``session`` into ``cfg.out``. Use as a context manager."""
+
+    def __init__(self, session: zenoh.Session, cfg: CaptureConfig) -> None:
+        self.session = session
+        self.cfg = cfg
+        self._queue: deque[tuple[int, zenoh.Sample]] = deque()
+        self._stop = threading.Event()
+        self._stop_seen_at: float | None = None
+        self._expected: dict[str, int] = {}
+        self._device_info: dict[str, dict[str, object]] = {}
+        self._error: RecordingError | None = None
+        self._last_receive = time.monotonic()
+        self._stream: IO[bytes] | None = None
+        self._writer: RawWriter | None = None
+        self._thread: threading.Thread | None = None
+        self._sub: zenoh.Subscriber | None = None
+        self._t0 = time.monotonic()
+
+    def __enter__(self) -> Capture:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def start(self) -> None:
+        self._stream = open_output(str(self.cfg.out))
+        self._writer = RawWriter(self._stream, channel_metadata=self._channel_metadata)
+        self._writer.add_metadata("recorder", metadata_json({
+            "keys": self.cfg.keys,
+            "started_unix_ns": str(time.time_ns()),
+            "zenoh_id": str(self.session.info.zid()),
+        }))
+        self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
+        self._thread.start()
+        queue, now = self._queue, time.time_ns
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            queue.append((now(), sample))
+
+        self._sub = self.session.declare_subscriber(self.cfg.keys, on_sample)
+        self._t0 = time.monotonic()
+
+    def wait(
+        self, status: Callable[[CaptureStatus], None] | None = None, interval_s: float = 1.0
+    ) -> CaptureStatus:
+        """Block until the duration ends, a session STOP has been drained, or :meth:`stop`."""
+        next_status = time.monotonic() + interval_s
+        last = (time.monotonic(), 0)
+        while not self._stop.is_set():
+            time.sleep(0.05)
+            now = time.monotonic()
+            if self._error is not None:
+                break
+            if self.cfg.duration_s is not None and now - self._t0 >= self.cfg.duration_s:
+                break
+            if self.cfg.until_stop and self._stop_drained(now):
+                break
+            if status is not None and now >= next_status:
+                st = self.status()
+                st.rate_hz = (st.messages - last[1]) / (now - last[0])
+                last = (now, st.messages)
+                status(st)
+                next_status = now + interval_s
+        return self.status()
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def close(self) -> CaptureStatus:
+        """Stop receiving, write what is queued, finish the file. Raises what went wrong."""
+        if self._sub is not None:
+            self._sub.undeclare()
+            self._sub = None
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join()
+            self._thread = None
+        final = self.status()
+        if self._writer is not None and self._error is None:
+            try:
+                self._writer.add_metadata("recording_stats", _stats_metadata(final))
+                self._writer.finish()
+                assert self._stream is not None
+                self._stream.close()
+            except OSError as exc:
+                self._fail(exc)
+            self._writer = None
+        if self._error is not None:
+            raise self._error
+        return final
+
+    def status(self) -> CaptureStatus:
+        w = self._writer
+        elapsed = time.monotonic() - self._t0
+        messages = w.messages if w else 0
+        return CaptureStatus(
+            elapsed_s=elapsed,
+            messages=messages,
+            rate_hz=messages / elapsed if elapsed > 0 else 0.0,
+            queued=len(self._queue),
+            quarantined=w.quarantined if w else 0,
+            streams=list(w.streams) if w else [],
+            expected=dict(self._expected),
+        )
+
+    # -- writer thread -------------------------------------------------------------------
+
+    def _run(self) -> None:
+        assert self._writer is not None
+        queue, writer = self._queue, self._writer
+        last_flush = time.monotonic()
+        try:
+            while True:
+                n = len(queue)
+                if n == 0:
+                    if self._stop.is_set():
+                        break
+                    time.sleep(0.002)
+                else:
+                    self._last_receive = time.monotonic()
+                    for _ in range(n):
+                        log_ns, sample = queue.popleft()
+                        self._file(log_ns, sample)
+                now = time.monotonic()
+                if now - last_flush >= self.cfg.flush_interval_s:
+                    writer.flush()
+                    last_flush = now
+            writer.flush()
+        except OSError as exc:
+            self._fail(exc)
+
+    def _file(self, log_ns: int, sample: zenoh.Sample) -> None:
+        if sample.kind != zenoh.SampleKind.PUT:
+            return
+        key = str(sample.key_expr)
+        encoding = str(sample.encoding)
+        payload = sample.payload.to_bytes()
+        seq = stamp = None
+        att = sample.attachment
+        if att is not None:
+            try:
+                seq, stamp = schemas.unpack_attachment(att.to_bytes())
+            except ValueError:
+                pass  # a foreign attachment: the payload's own fields are used instead
+        assert self._writer is not None
+        self._writer.write(key, encoding, payload, log_ns, seq, stamp)
+        if key.endswith("/session") and encoding == _SESSION_ENCODING:
+            self._on_session_event(key, payload)
+
+    def _on_session_event(self, key: str, payload: bytes) -> None:
+        try:
+            ev = schemas.SessionEvent.FromString(payload)
+        except Exception:  # noqa: BLE001 - already quarantined by the writer
+            return
+        assert self._writer is not None
+        if ev.kind == schemas.SessionEvent.START:
+            self._writer.add_metadata("session", metadata_json(_session_fields(ev)))
+            info = self._query(f"{key.rsplit('/', 1)[0]}/@info/session")
+            if info and "sim_ground_truth" in info:
+                self._writer.add_metadata(
+                    "sim_ground_truth", metadata_json(info["sim_ground_truth"])
+                )
+        elif ev.kind == schemas.SessionEvent.STOP:
+            self._expected = dict(ev.published)
+            self._stop_seen_at = time.monotonic()
+
+    def _stop_drained(self, now: float) -> bool:
+        if self._stop_seen_at is None or self._queue:
+            return False
+        st = self.status()
+        if self._expected and not st.missing():
+            return True
+        return now - max(self._stop_seen_at, self._last_receive) >= self.cfg.stop_grace_s
+
+    def _channel_metadata(self, key: str) -> Mapping[str, str]:
+        parts = key.split("/")
+        if len(parts) != 4 or parts[0] != "pbd":
+            return {}
+        _, rig, device, stream = parts
+        if device not in self._device_info:
+            info = self._query(f"pbd/{rig}/@info/{device}") or {}
+            self._device_info[device] = info
+            if info and self._writer is not None:
+                self._writer.add_metadata(f"device/{device}", metadata_json(info))
+        info = self._device_info[device]
+        meta = {k: v for k, v in info.items() if k != "streams"}
+        streams = info.get("streams")
+        if isinstance(streams, dict):
+            meta.update(streams.get(stream, {}))
+        return metadata_json(meta)
+
+    def _query(self, selector: str) -> dict[str, object] | None:
+        try:
+            for reply in self.session.get(selector, timeout=INFO_TIMEOUT_S):
+                if reply.ok is not None:
+                    data = json.loads(reply.ok.payload.to_bytes())
+                    if isinstance(data, dict):
+                        return data
+        except (zenoh.ZError, ValueError):
+            return None
+        return None
+
+    def _fail(self, exc: OSError) -> None:
+        self._error = RecordingError(
+            f"writing {self.cfg.out} failed: {exc.strerror or exc}; what was flushed before "
+            f"is readable (pbdlab recover {self.cfg.out} --out FIXED.mcap)"
+        )
+        self._stop.set()
+
+
+_SESSION_ENCODING = schemas.encoding_for(schemas.SessionEvent)
+
+
+def _session_fields(ev: schemas.SessionEvent) -> dict[str, object]:
+    return {
+        "rig": ev.rig,
+        "setup": ev.setup,
+        "trial": ev.trial,
+        "session_id": ev.session_id,
+        "seed": ev.seed,
+        "operator": ev.operator,
+        "anchor_unix_ns": ev.anchor_unix_ns,
+        "speed": ev.speed,
+    }
+
+
+def _stats_metadata(st: CaptureStatus) -> dict[str, str]:
+    return metadata_json({
+        "messages": st.messages,
+        "quarantined": st.quarantined,
+        "gaps": st.gaps,
+        "streams": [s.as_dict() for s in st.streams],
+        "expected": st.expected,
+        "missing": st.missing(),
+        "duration_s": round(st.elapsed_s, 3),
+    })

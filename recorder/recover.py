@@ -1,0 +1,97 @@
+"""Recovering a recording whose writer died: keep every complete record that reached disk.
+
+A killed recorder leaves a file without summary or footer; the indexed reader refuses it.
+Reading it front to back (mcap's StreamReader) yields every complete record up to the cut;
+those are written again into a well-formed file with the statistics recomputed.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from mcap.exceptions import McapError
+from mcap.records import Attachment, Channel, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
+
+from recorder.errors import NotARecordingError
+from recorder.raw import StreamStats, metadata_json
+
+
+@dataclass
+class RecoverReport:
+    """What a recovery kept."""
+
+    source: str
+    messages: int = 0
+    channels: int = 0
+    metadata: int = 0
+    truncated: bool = False
+    reason: str = ""
+    streams: list[StreamStats] = field(default_factory=list)
+
+
+def iter_records(path: Path, report: RecoverReport) -> Iterator[object]:
+    """Every complete record of ``path`` in file order; a cut ends the iteration quietly."""
+    try:
+        with open(path, "rb") as f:
+            reader = StreamReader(f, skip_magic=False)
+            try:
+                yield from reader.records
+            except (McapError, EOFError, struct.error, ValueError) as exc:
+                report.truncated, report.reason = True, f"{type(exc).__name__}: {exc}"
+    except OSError as exc:
+        raise NotARecordingError(f"cannot read {path}: {exc.strerror or exc}") from exc
+
+
+def recover(src: Path, dst: Path) -> RecoverReport:
+    """Rewrite what ``src`` holds into a readable, indexed ``dst``."""
+    report = RecoverReport(str(src))
+    schema_ids: dict[int, int] = {}
+    channel_ids: dict[int, int] = {}
+    stats: dict[int, StreamStats] = {}
+    records = iter_records(src, report)
+    try:
+        first = next(records)
+    except (StopIteration, McapError) as exc:
+        raise NotARecordingError(f"{src} is not an MCAP file ({exc or 'empty'})") from exc
+    except Exception as exc:  # noqa: BLE001 - bad magic surfaces as various errors
+        raise NotARecordingError(f"{src} is not an MCAP file ({exc})") from exc
+    with open(dst, "wb") as out:
+        writer = Writer(out, compression=CompressionType.ZSTD)
+        writer.start(profile=getattr(first, "profile", "") or "pbdlab-raw",
+                     library="pbdlab recover")
+        for rec in records:
+            if isinstance(rec, Schema):
+                schema_ids[rec.id] = writer.register_schema(rec.name, rec.encoding, rec.data)
+            elif isinstance(rec, Channel) and rec.id not in channel_ids:
+                channel_ids[rec.id] = writer.register_channel(
+                    rec.topic, rec.message_encoding, schema_ids.get(rec.schema_id, 0),
+                    rec.metadata)
+                stats[rec.id] = StreamStats(rec.topic, rec.message_encoding)
+            elif isinstance(rec, Message) and rec.channel_id in channel_ids:
+                writer.add_message(channel_ids[rec.channel_id], rec.log_time, rec.data,
+                                   rec.publish_time, rec.sequence)
+                stats[rec.channel_id].messages += 1
+                stats[rec.channel_id].account(rec.sequence)
+                report.messages += 1
+            elif isinstance(rec, Metadata):
+                writer.add_metadata(rec.name, rec.metadata)
+                report.metadata += 1
+            elif isinstance(rec, Attachment):
+                writer.add_attachment(rec.create_time, rec.log_time, rec.name,
+                                      rec.media_type, rec.data)
+        report.channels = len(channel_ids)
+        report.streams = list(stats.values())
+        writer.add_metadata("recovered", metadata_json({
+            "source": str(src),
+            "truncated": report.truncated,
+            "reason": report.reason,
+            "messages": report.messages,
+            "streams": [s.as_dict() for s in report.streams],
+        }))
+        writer.finish()
+    return report

@@ -1,0 +1,133 @@
+"""The ``pbdlab`` command line: one entry point, a subcommand per workflow."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from recorder.errors import PbdlabError
+
+
+def _speed(text: str) -> float:
+    if text in ("max", "0"):
+        return 0.0
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"speed must be a number or 'max', got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"speed must be positive, got {text}")
+    return value
+
+
+def _add_transport(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("zenoh")
+    g.add_argument("--connect", action="append", default=[], metavar="E",
+                   help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable); "
+                        "default tcp/127.0.0.1:7447 when neither --connect nor --listen is given")
+    g.add_argument("--listen", action="append", default=[], metavar="E",
+                   help="endpoint to listen on (repeatable); default an ephemeral loopback port")
+    g.add_argument("--zenoh-config", type=Path, metavar="FILE",
+                   help="zenoh JSON5 config file; --connect/--listen override its endpoints")
+
+
+def _add_world(p: argparse.ArgumentParser, *, trial: bool = True) -> None:
+    if trial:
+        p.add_argument("--trial", type=int, default=1, help="trial number, 1-based (default 1)")
+    p.add_argument("--seed", type=int, default=0, help="simulator seed (default 0)")
+    p.add_argument("--speed", type=_speed, default=1.0,
+                   help="world seconds per wall second; 'max' or 0 = as fast as possible "
+                        "(default 1, real time)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="pbdlab",
+        description="Experiment service for programming robots by demonstration.")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("demo", help="collect one simulated demonstration, record it, "
+                                    "summarise it, write a Rerun file")
+    p.add_argument("--out", type=Path, default=Path("pbdlab-demo"),
+                   help="output folder (default ./pbdlab-demo)")
+    p.add_argument("--setup", default="b3c2", help="bottle/cap setup (default b3c2)")
+    _add_world(p)
+    p.set_defaults(speed=0.0)
+
+    p = sub.add_parser("sensors", help="run simulated sensor processes")
+    dev = p.add_subparsers(dest="device", required=True, metavar="DEVICE")
+    r = dev.add_parser("rig", help="announce one demonstration and run its devices")
+    r.add_argument("--setup", required=True, help="bottle/cap setup, e.g. b3c2")
+    _add_world(r)
+    r.add_argument("--rig", default="bench1", help="rig name in the key expressions")
+    r.add_argument("--devices", default="ft,mocap,tactile,kinect",
+                   help="devices to run in this process ('none' for none)")
+    r.add_argument("--external", default="",
+                   help="devices running in other processes to wait for, e.g. ft,mocap")
+    r.add_argument("--wait-subscribers", type=float, default=0.0, metavar="S",
+                   help="wait up to S seconds for a subscriber (a recorder) before starting")
+    _add_transport(r)
+    for name in ("ft", "mocap", "tactile", "kinect"):
+        d = dev.add_parser(name, help=f"run the {name} device: plays every session START "
+                                      "announced on its rig")
+        d.add_argument("--rig", default="bench1", help="rig name in the key expressions")
+        d.add_argument("--sessions", type=int, default=None,
+                       help="exit after this many sessions (default: run until interrupted)")
+        d.add_argument("--wait-subscribers", type=float, default=0.0, metavar="S",
+                       help="wait up to S seconds for a subscriber before publishing")
+        _add_transport(d)
+
+    p = sub.add_parser("record", help="record zenoh streams into a raw MCAP file")
+    p.add_argument("--out", type=Path, required=True, help="MCAP file to write")
+    stop = p.add_mutually_exclusive_group()
+    stop.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    stop.add_argument("--until-stop", action="store_true",
+                      help="stop when a session STOP has been received and drained")
+    p.add_argument("--keys", default="pbd/**", help="key expression to record (default pbd/**)")
+    p.add_argument("--quiet", action="store_true", help="no status line")
+    _add_transport(p)
+
+    p = sub.add_parser("recover", help="restore a recording whose recorder was killed")
+    p.add_argument("file", type=Path, help="damaged MCAP file")
+    p.add_argument("--out", type=Path, required=True, help="restored MCAP file to write")
+
+    p = sub.add_parser("collect", help="collect a dataset: rig and recorder per trial")
+    kind = p.add_subparsers(dest="task", required=True, metavar="TASK")
+    c = kind.add_parser("bottle", help="bottle-cap demonstrations, one raw file per trial")
+    c.add_argument("--out", type=Path, required=True, help="dataset folder")
+    c.add_argument("--setups", default=None,
+                   help="comma-separated setups (default the seven of Table 4.1)")
+    c.add_argument("--trials", type=int, default=3, help="trials per setup (default 3)")
+    _add_world(c, trial=False)
+
+    p = sub.add_parser("view", help="show a recording in Rerun, or convert it to .rrd")
+    p.add_argument("file", type=Path, help="MCAP recording")
+    p.add_argument("--out", type=Path, help="write this .rrd instead of opening a viewer")
+    return parser
+
+
+def _interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from services import commands
+
+    handler = getattr(commands, f"cmd_{args.command}")
+    signal.signal(signal.SIGTERM, _interrupt)
+    try:
+        return int(handler(args) or 0)
+    except PbdlabError as exc:
+        print(f"pbdlab {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"pbdlab {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,161 @@
+"""Collecting a dataset: per trial a recorder process and a rig process talking over zenoh."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from mcap.reader import make_reader
+from tqdm import tqdm
+
+from recorder.errors import PbdlabError
+from services.sim.bottle import TRAINING_SETUPS, parse_setup
+
+RECORDER_READY_TIMEOUT_S = 60.0
+
+
+class CollectError(PbdlabError):
+    """A trial could not be collected."""
+
+
+@dataclass(frozen=True)
+class CollectConfig:
+    out: Path
+    setups: tuple[str, ...] = TRAINING_SETUPS
+    trials: int = 3
+    speed: float = 0.0
+    seed: int = 0
+    first_trial: int = 1
+    rig: str = "bench1"
+
+
+@dataclass
+class TrialResult:
+    session_id: str
+    path: Path
+    messages: int
+    gaps: int
+    missing: dict[str, int]
+    wall_s: float
+    world_s: float
+
+
+@dataclass
+class CollectResult:
+    trials: list[TrialResult] = field(default_factory=list)
+    wall_s: float = 0.0
+
+    @property
+    def files(self) -> list[Path]:
+        return [t.path for t in self.trials]
+
+    @property
+    def ok(self) -> bool:
+        return all(not t.missing for t in self.trials)
+
+    def lines(self) -> list[str]:
+        world = sum(t.world_s for t in self.trials)
+        msgs = sum(t.messages for t in self.trials)
+        out = [f"{t.session_id}: {t.messages} msgs, gaps {t.gaps} (device drops), "
+               f"{'MISSING ' + json.dumps(t.missing) if t.missing else 'nothing lost'}, "
+               f"{t.world_s:.1f} s of demonstration in {t.wall_s:.1f} s -> {t.path}"
+               for t in self.trials]
+        if self.wall_s > 0:
+            out.append(f"collected {len(self.trials)} trials, {msgs} messages, {world:.0f} s of "
+                       f"demonstration in {self.wall_s:.1f} s wall "
+                       f"({world / self.wall_s:.1f}x real time)")
+        return out
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _pbdlab(*args: str) -> list[str]:
+    return [sys.executable, "-m", "services.cli", *args]
+
+
+def _end(proc: subprocess.Popen[bytes]) -> None:
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGTERM)
+        try:
+            proc.wait(5)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+
+
+def collect_trial(cfg: CollectConfig, setup: str, trial: int) -> TrialResult:
+    """Record one trial: start a recorder, run the rig against it, check nothing was lost."""
+    from services.sim.bottle import make_demonstration
+
+    path = cfg.out / f"{setup}_t{trial}.raw.mcap"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    t0 = time.monotonic()
+    rec = subprocess.Popen(_pbdlab("record", "--out", str(path), "--until-stop", "--quiet",
+                                   "--listen", endpoint),
+                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                           start_new_session=True)
+    rig = subprocess.Popen(_pbdlab("sensors", "rig", "--setup", setup, "--trial", str(trial),
+                                   "--seed", str(cfg.seed), "--speed", str(cfg.speed),
+                                   "--rig", cfg.rig, "--wait-subscribers",
+                                   str(RECORDER_READY_TIMEOUT_S), "--connect", endpoint),
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                           start_new_session=True)
+    try:
+        rig_out, rig_err = rig.communicate()
+        if rig.returncode != 0:
+            raise CollectError(f"rig for {setup}_t{trial} failed: "
+                               f"{rig_err.decode().strip().splitlines()[-1:]}")
+        _, rec_err = rec.communicate(timeout=60)
+        if rec.returncode != 0:
+            raise CollectError(f"recorder for {path} failed: "
+                               f"{rec_err.decode().strip().splitlines()[-1:]}")
+    finally:
+        _end(rig)
+        _end(rec)
+    stats = read_stats(path)
+    demo = make_demonstration(setup, trial, cfg.seed)
+    return TrialResult(f"{setup}_t{trial}", path, int(stats["messages"]), int(stats["gaps"]),
+                       stats["missing"], time.monotonic() - t0, demo.duration_s)
+
+
+def read_stats(path: Path) -> dict[str, object]:
+    """The ``recording_stats`` metadata record of a finished recording, decoded."""
+    with open(path, "rb") as f:
+        for m in make_reader(f).iter_metadata():
+            if m.name == "recording_stats":
+                return {k: json.loads(v) for k, v in m.metadata.items()}
+    raise CollectError(f"{path} has no recording_stats record (recorder did not finish)")
+
+
+def collect_bottle(cfg: CollectConfig) -> CollectResult:
+    """Collect setups × trials with a progress bar; one raw file per trial."""
+    for s in cfg.setups:
+        parse_setup(s)
+    if cfg.trials < 1:
+        raise CollectError(f"--trials must be at least 1, got {cfg.trials}")
+    try:
+        cfg.out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CollectError(f"cannot create {cfg.out}: {exc.strerror}") from exc
+    jobs = [(s, t) for s in cfg.setups for t in range(cfg.first_trial,
+                                                      cfg.first_trial + cfg.trials)]
+    result = CollectResult()
+    t0 = time.monotonic()
+    with tqdm(jobs, desc="collect", unit="trial", file=sys.stderr,
+              disable=len(jobs) < 2) as bar:
+        for setup, trial in bar:
+            bar.set_postfix_str(f"{setup}_t{trial}")
+            result.trials.append(collect_trial(cfg, setup, trial))
+    result.wall_s = time.monotonic() - t0
+    return result

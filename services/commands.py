@@ -1,0 +1,153 @@
+"""What each ``pbdlab`` subcommand does; argument parsing lives in services.cli."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from recorder.capture import Capture, CaptureConfig, CaptureStatus
+from recorder.errors import PbdlabError
+from services.transport import TransportConfig, open_session
+
+
+def _err(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def _devices(text: str) -> tuple[str, ...]:
+    return tuple(d for d in text.split(",") if d and d != "none")
+
+
+def cmd_sensors(args: argparse.Namespace) -> int:
+    from services.sensors.rig import DeviceNode, RigConfig, run_rig
+
+    with open_session(_transport(args)) as session:
+        if args.device == "rig":
+            cfg = RigConfig(setup=args.setup, trial=args.trial, seed=args.seed,
+                            speed=args.speed, rig=args.rig, devices=_devices(args.devices),
+                            external=_devices(args.external),
+                            wait_subscribers_s=args.wait_subscribers)
+            result = run_rig(session, cfg, status=_err)
+            print(json.dumps({"session_id": result.plan.session_id,
+                              "published": result.published,
+                              "wall_s": round(result.wall_s, 3)}))
+        else:
+            node = DeviceNode(session, args.device, rig=args.rig,
+                              wait_subscribers_s=args.wait_subscribers)
+            node.run(args.sessions, status=_err)
+    return 0
+
+
+def _transport(args: argparse.Namespace) -> TransportConfig:
+    return TransportConfig(tuple(args.connect), tuple(args.listen), args.zenoh_config)
+
+
+def status_line(st: CaptureStatus) -> str:
+    return (f"{st.elapsed_s:7.1f} s  {st.messages:9d} msgs  {st.rate_hz:9.0f} msg/s  "
+            f"{len(st.streams)} channels  gaps {st.gaps}  quarantined {st.quarantined}  "
+            f"queued {st.queued}")
+
+
+def summary_lines(path: Path, st: CaptureStatus) -> list[str]:
+    lines = [f"recorded {st.messages} messages on {len(st.streams)} channels into {path} "
+             f"in {st.elapsed_s:.1f} s"]
+    for s in sorted(st.streams, key=lambda s: s.key):
+        lines.append(f"  {s.key:32s} {s.schema:24s} {s.messages:8d} msgs  gaps {s.gaps}"
+                     + (f"  quarantined {s.quarantined}" if s.quarantined else ""))
+    missing = st.missing()
+    if missing:
+        lines.append(f"  MISSING versus what the publishers announced: {missing}")
+    elif st.expected:
+        lines.append("  every sample the publishers announced is in the file")
+    return lines
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    if args.duration is None and not args.until_stop:
+        _err("recording until interrupted (Ctrl-C); --duration S or --until-stop to end itself")
+    cfg = CaptureConfig(out=args.out, keys=args.keys, duration_s=args.duration,
+                        until_stop=args.until_stop)
+    tty = sys.stderr.isatty()
+    with open_session(_transport(args)) as session:
+        cap = Capture(session, cfg)
+        cap.start()
+        _err(f"recording {args.keys} into {args.out}")
+
+        def show(st: CaptureStatus) -> None:
+            if not args.quiet:
+                _err(("\r" if tty else "") + status_line(st))
+
+        try:
+            cap.wait(show)
+        except KeyboardInterrupt:
+            pass
+        final = cap.close()
+    for line in summary_lines(args.out, final):
+        _err(line)
+    return 0
+
+
+def cmd_recover(args: argparse.Namespace) -> int:
+    from recorder.recover import recover
+
+    if not args.file.exists():
+        raise PbdlabError(f"{args.file} does not exist")
+    report = recover(args.file, args.out)
+    state = f"cut short ({report.reason})" if report.truncated else "complete"
+    _err(f"recovered {report.messages} messages on {report.channels} channels and "
+         f"{report.metadata} metadata records from {args.file} ({state}) into {args.out}")
+    for s in report.streams:
+        _err(f"  {s.key:32s} {s.messages:8d} msgs  gaps {s.gaps}")
+    return 0
+
+
+def cmd_collect(args: argparse.Namespace) -> int:
+    from services.collect import CollectConfig, collect_bottle
+
+    setups = tuple(args.setups.split(",")) if args.setups else None
+    cfg = CollectConfig(out=args.out, trials=args.trials, speed=args.speed, seed=args.seed,
+                        **({"setups": setups} if setups else {}))
+    result = collect_bottle(cfg)
+    for line in result.lines():
+        print(line)
+    return 0 if result.ok else 1
+
+
+def cmd_view(args: argparse.Namespace) -> int:
+    from dashboards import view
+
+    if args.out is not None:
+        summary = view.mcap_to_rrd(args.file, args.out)
+        _err(f"wrote {args.out} ({summary})")
+        return 0
+    url = view.serve(args.file)
+    if url:
+        _err(f"serving the viewer at {url}; Ctrl-C to stop")
+        try:
+            import time
+
+            while True:
+                time.sleep(1)
+        except KeyboardInterrupt:
+            pass
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from dashboards import view
+    from services.collect import CollectConfig, collect_bottle
+
+    cfg = CollectConfig(out=args.out, setups=(args.setup,), trials=1, speed=args.speed,
+                        seed=args.seed, first_trial=args.trial)
+    result = collect_bottle(cfg)
+    for line in result.lines():
+        print(line)
+    if not result.ok:
+        return 1
+    raw = result.files[0]
+    rrd = raw.with_suffix("").with_suffix(".rrd")
+    view.mcap_to_rrd(raw, rrd)
+    print(f"Rerun file: {rrd}  (open with: rerun {rrd})")
+    return 0

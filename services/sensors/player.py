@@ -1,0 +1,75 @@
+"""Publishing prepared streams onto zenoh with their world timing.
+
+Reliable, congestion control BLOCK: a slow subscriber slows the publisher instead of losing
+samples. ``speed`` is world seconds per wall second; 0 publishes as fast as the link takes.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable, Sequence
+
+import numpy as np
+import zenoh
+
+import schemas
+from services.sensors.messages import PreparedStream
+
+SLEEP_AHEAD_NS = 500_000  # sleep only when more than 0.5 ms ahead of the schedule
+
+
+def declare_publisher(session: zenoh.Session, key: str, cls: type) -> zenoh.Publisher:
+    """A sensor publisher: reliable, BLOCK, with the schema declared in the encoding."""
+    return session.declare_publisher(
+        key,
+        encoding=schemas.encoding_for(cls),
+        congestion_control=zenoh.CongestionControl.BLOCK,
+        reliability=zenoh.Reliability.RELIABLE,
+    )
+
+
+def wait_matching(pubs: Sequence[zenoh.Publisher], timeout_s: float) -> bool:
+    """True once every publisher has a matching subscriber, False at the timeout."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if all(p.matching_status.matching for p in pubs):
+            return True
+        time.sleep(0.01)
+    return False
+
+
+def play(
+    pubs: Sequence[zenoh.Publisher],
+    streams: Sequence[PreparedStream],
+    anchor_unix_ns: int,
+    speed: float,
+    *,
+    stop: threading.Event | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> int:
+    """Put every sample of ``streams`` (one publisher each), merged in world-time order.
+
+    Returns the number of samples published; a set ``stop`` ends early.
+    """
+    t = np.concatenate([s.t_s for s in streams]) if streams else np.empty(0)
+    which = np.concatenate([np.full(len(s), i) for i, s in enumerate(streams)]) if streams else t
+    index = np.concatenate([np.arange(len(s)) for s in streams]) if streams else t
+    order = np.argsort(t, kind="stable")
+    targets = (anchor_unix_ns + t[order] * (1e9 / speed)).astype(np.int64) if speed > 0 else None
+    pack, now = schemas.pack_attachment, time.time_ns
+    sent = 0
+    for k, (w, i) in enumerate(zip(which[order].tolist(), index[order].tolist(), strict=True)):
+        if targets is not None:
+            ahead = int(targets[k]) - now()
+            if ahead > SLEEP_AHEAD_NS:
+                time.sleep(ahead / 1e9)
+        s = streams[w]
+        pubs[w].put(s.payloads[i], attachment=pack(int(s.seq[i]), int(s.stamp_ns[i])))
+        sent += 1
+        if (sent & 0x3FF) == 0:
+            if stop is not None and stop.is_set():
+                break
+            if progress is not None:
+                progress(sent)
+    return sent

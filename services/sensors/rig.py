@@ -1,0 +1,315 @@
+"""The simulated rig on zenoh: session announcement, device nodes, and the whole rig.
+
+Every process derives the same world from (setup, trial, seed) and anchors it to the START
+event's ``anchor_unix_ns``, so devices in separate processes, on separate hosts, publish the
+streams of one demonstration. The rig coordinator waits for each device's DEVICE_DONE before
+it announces STOP with the number of samples published per key.
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import zenoh
+
+import schemas
+from recorder.errors import PbdlabError
+from services.sensors.messages import STREAMS, PreparedStream, prepare
+from services.sensors.player import declare_publisher, play, wait_matching
+from services.sim import bottle, devices
+
+ALL_DEVICES = ("ft", "mocap", "tactile", "kinect")
+
+
+class RigError(PbdlabError):
+    """The rig could not run a session: a device missing, a bad setup, a timeout."""
+
+
+@dataclass(frozen=True)
+class SessionPlan:
+    """What a START event announces."""
+
+    rig: str
+    setup: str
+    trial: int
+    seed: int
+    speed: float
+    anchor_unix_ns: int
+    operator: str = "sim"
+
+    @property
+    def session_id(self) -> str:
+        return f"{self.setup}_t{self.trial}"
+
+    def event(self, kind: int, seq: int, **extra: object) -> schemas.SessionEvent:
+        return schemas.SessionEvent(
+            stamp_ns=time.time_ns(), seq=seq, kind=kind, rig=self.rig, setup=self.setup,
+            trial=self.trial, session_id=self.session_id, seed=self.seed,
+            anchor_unix_ns=self.anchor_unix_ns, speed=self.speed, operator=self.operator,
+            **extra,
+        )
+
+    @classmethod
+    def from_event(cls, ev: schemas.SessionEvent) -> SessionPlan:
+        return cls(ev.rig, ev.setup, ev.trial, ev.seed, ev.speed, ev.anchor_unix_ns,
+                   ev.operator)
+
+
+def prepare_device(plan: SessionPlan, device: str) -> list[PreparedStream]:
+    """Simulate one device for ``plan`` and serialise its samples."""
+    demo = bottle.make_demonstration(plan.setup, plan.trial, plan.seed)
+    s = devices.sample_device(demo, device)
+    return prepare(device, s.t_s, s.seq, s.clock_ns, s.values, plan.anchor_unix_ns)
+
+
+def session_info(plan: SessionPlan) -> dict[str, object]:
+    """The session queryable's reply: what the START says plus the simulator's ground truth."""
+    demo = bottle.make_demonstration(plan.setup, plan.trial, plan.seed)
+    truth = dict(demo.ground_truth())
+    truth["devices"] = devices.ground_truth_devices(demo)
+    truth["anchor_unix_ns"] = plan.anchor_unix_ns
+    return {"session_id": plan.session_id, "sim_ground_truth": truth}
+
+
+def _reply_json(payload: Callable[[], dict[str, object]]) -> Callable[[zenoh.Query], None]:
+    def on_query(q: zenoh.Query) -> None:
+        q.reply(q.key_expr, json.dumps(payload()), encoding=zenoh.Encoding.APPLICATION_JSON)
+
+    return on_query
+
+
+@dataclass
+class _Announcer:
+    """The session key's publisher, with its own sequence numbers."""
+
+    pub: zenoh.Publisher
+    seq: int = 0
+
+    def send(self, ev: schemas.SessionEvent) -> None:
+        ev.seq = self.seq
+        self.pub.put(ev.SerializeToString(),
+                     attachment=schemas.pack_attachment(self.seq, ev.stamp_ns))
+        self.seq += 1
+
+
+def publish_device_session(
+    session: zenoh.Session,
+    plan: SessionPlan,
+    names: Sequence[str],
+    announcer: _Announcer,
+    *,
+    wait_subscribers_s: float = 0.0,
+    stop: threading.Event | None = None,
+) -> dict[str, int]:
+    """Play ``names`` devices of ``plan`` in this process; DEVICE_DONE for each. Counts per key."""
+    streams = [s for d in names for s in prepare_device(plan, d)]
+    pubs = [declare_publisher(session, s.key(plan.rig), s.cls) for s in streams]
+    try:
+        if wait_subscribers_s > 0 and not wait_matching(pubs, wait_subscribers_s):
+            raise RigError(f"no subscriber for {plan.rig} streams after {wait_subscribers_s} s")
+        play(pubs, streams, plan.anchor_unix_ns, plan.speed, stop=stop)
+    finally:
+        for p in pubs:
+            p.undeclare()
+    counts = {s.key(plan.rig): len(s) for s in streams}
+    for d in names:
+        mine = {k: n for k, n in counts.items() if k.split("/")[2] == d}
+        announcer.send(plan.event(schemas.SessionEvent.DEVICE_DONE, 0, device=d, published=mine))
+    return counts
+
+
+@dataclass(frozen=True)
+class RigConfig:
+    """One demonstration: which setup, how fast, which devices run here and elsewhere."""
+
+    setup: str
+    trial: int = 1
+    seed: int = 0
+    speed: float = 1.0
+    rig: str = "bench1"
+    devices: tuple[str, ...] = ALL_DEVICES
+    external: tuple[str, ...] = ()
+    wait_subscribers_s: float = 0.0
+    device_timeout_s: float = 30.0
+    lead_s: float = 1.0
+    operator: str = "sim"
+
+
+@dataclass
+class RigResult:
+    plan: SessionPlan
+    published: dict[str, int] = field(default_factory=dict)
+    wall_s: float = 0.0
+
+
+def run_rig(session: zenoh.Session, cfg: RigConfig,
+            status: Callable[[str], None] | None = None) -> RigResult:
+    """Announce one session, play the local devices, collect DONEs, announce STOP."""
+    bottle.parse_setup(cfg.setup)
+    for d in (*cfg.devices, *cfg.external):
+        if d not in STREAMS:
+            raise RigError(f"unknown device {d!r}; expected some of {', '.join(ALL_DEVICES)}")
+    say = status or (lambda _msg: None)
+    t_start = time.monotonic()
+    rig = cfg.rig
+    token = session.liveliness().declare_token(f"pbd/{rig}/@alive/rig")
+    announcer = _Announcer(declare_publisher(session, f"pbd/{rig}/session",
+                                             schemas.SessionEvent))
+    done: queue.Queue[schemas.SessionEvent] = queue.Queue()
+    sub = session.declare_subscriber(f"pbd/{rig}/session/**", _collect_done(done))
+    plan_box: list[SessionPlan] = []
+    info_q = session.declare_queryable(f"pbd/{rig}/@info/session",
+                                       _reply_json(lambda: session_info(plan_box[0])))
+    device_qs = [session.declare_queryable(f"pbd/{rig}/@info/{d}",
+                                           _reply_json(_static_info(d))) for d in cfg.devices]
+    try:
+        _wait_tokens(session, rig, cfg.external, cfg.device_timeout_s, say)
+        if cfg.wait_subscribers_s > 0 and not wait_matching([announcer.pub],
+                                                            cfg.wait_subscribers_s):
+            raise RigError(f"no subscriber on pbd/{rig}/session after {cfg.wait_subscribers_s} s")
+        plan = SessionPlan(rig, cfg.setup, cfg.trial, cfg.seed, cfg.speed,
+                           time.time_ns() + int(cfg.lead_s * 1e9), cfg.operator)
+        plan_box.append(plan)
+        announcer.send(plan.event(schemas.SessionEvent.START, 0))
+        say(f"session {plan.session_id} started")
+        published: dict[str, int] = {}
+        if cfg.devices:
+            published.update(publish_device_session(session, plan, cfg.devices, announcer,
+                                                    wait_subscribers_s=cfg.wait_subscribers_s))
+        demo = bottle.make_demonstration(cfg.setup, cfg.trial, cfg.seed)
+        budget = cfg.device_timeout_s + (demo.duration_s / cfg.speed if cfg.speed > 0 else 0)
+        published.update(_wait_done(done, plan, cfg.external, budget))
+        announcer.send(plan.event(schemas.SessionEvent.STOP, 0, published=published))
+        say(f"session {plan.session_id} stopped: {sum(published.values())} samples")
+        return RigResult(plan, published, time.monotonic() - t_start)
+    finally:
+        for q in (info_q, *device_qs):
+            q.undeclare()
+        sub.undeclare()
+        announcer.pub.undeclare()
+        token.undeclare()
+
+
+def _static_info(device: str) -> Callable[[], dict[str, object]]:
+    info = devices.device_info(device)
+    return lambda: info
+
+
+def _collect_done(out: queue.Queue[schemas.SessionEvent]) -> Callable[[zenoh.Sample], None]:
+    def on_sample(sample: zenoh.Sample) -> None:
+        try:
+            ev = schemas.SessionEvent.FromString(sample.payload.to_bytes())
+        except Exception:  # noqa: BLE001 - someone else's bad payload is not the rig's problem
+            return
+        if ev.kind == schemas.SessionEvent.DEVICE_DONE:
+            out.put(ev)
+
+    return on_sample
+
+
+def _wait_done(done: queue.Queue[schemas.SessionEvent], plan: SessionPlan,
+               external: Sequence[str], timeout_s: float) -> dict[str, int]:
+    waiting, published = set(external), {}
+    deadline = time.monotonic() + timeout_s
+    while waiting:
+        try:
+            ev = done.get(timeout=max(0.0, deadline - time.monotonic()))
+        except queue.Empty:
+            raise RigError(f"devices {', '.join(sorted(waiting))} did not finish session "
+                           f"{plan.session_id} within {timeout_s:.0f} s") from None
+        if ev.session_id == plan.session_id and ev.anchor_unix_ns == plan.anchor_unix_ns:
+            waiting.discard(ev.device)
+            if ev.device in external:
+                published.update(ev.published)
+    return published
+
+
+def _wait_tokens(session: zenoh.Session, rig: str, names: Sequence[str], timeout_s: float,
+                 say: Callable[[str], None]) -> None:
+    if not names:
+        return
+    alive: set[str] = set()
+    lock = threading.Lock()
+
+    def on_token(sample: zenoh.Sample) -> None:
+        with lock:
+            name = str(sample.key_expr).rsplit("/", 1)[-1]
+            if sample.kind == zenoh.SampleKind.PUT:
+                alive.add(name)
+            else:
+                alive.discard(name)
+
+    sub = session.liveliness().declare_subscriber(f"pbd/{rig}/@alive/*", on_token, history=True)
+    try:
+        deadline = time.monotonic() + timeout_s
+        say(f"waiting for devices {', '.join(names)}")
+        while time.monotonic() < deadline:
+            with lock:
+                if set(names) <= alive:
+                    return
+            time.sleep(0.02)
+        with lock:
+            missing = sorted(set(names) - alive)
+        raise RigError(f"devices {', '.join(missing)} not alive on pbd/{rig} "
+                       f"after {timeout_s:.0f} s")
+    finally:
+        sub.undeclare()
+
+
+class DeviceNode:
+    """One device in its own process: plays every START it hears on its rig."""
+
+    def __init__(self, session: zenoh.Session, device: str, *, rig: str = "bench1",
+                 wait_subscribers_s: float = 0.0) -> None:
+        if device not in STREAMS:
+            raise RigError(f"unknown device {device!r}; expected one of {', '.join(ALL_DEVICES)}")
+        self.session, self.device, self.rig = session, device, rig
+        self.wait_subscribers_s = wait_subscribers_s
+        self.stop = threading.Event()
+
+    def run(self, sessions: int | None = None,
+            status: Callable[[str], None] | None = None) -> int:
+        """Serve sessions until ``sessions`` have been played (None: until stopped)."""
+        say = status or (lambda _msg: None)
+        starts: queue.Queue[schemas.SessionEvent] = queue.Queue()
+
+        def on_event(sample: zenoh.Sample) -> None:
+            try:
+                ev = schemas.SessionEvent.FromString(sample.payload.to_bytes())
+            except Exception:  # noqa: BLE001
+                return
+            if ev.kind == schemas.SessionEvent.START:
+                starts.put(ev)
+
+        key = f"pbd/{self.rig}"
+        sub = self.session.declare_subscriber(f"{key}/session", on_event)
+        info = self.session.declare_queryable(f"{key}/@info/{self.device}",
+                                              _reply_json(_static_info(self.device)))
+        token = self.session.liveliness().declare_token(f"{key}/@alive/{self.device}")
+        announcer = _Announcer(declare_publisher(self.session, f"{key}/session/{self.device}",
+                                                 schemas.SessionEvent))
+        played = 0
+        try:
+            say(f"{self.device} ready on {key}")
+            while not self.stop.is_set() and (sessions is None or played < sessions):
+                try:
+                    ev = starts.get(timeout=0.2)
+                except queue.Empty:
+                    continue
+                plan = SessionPlan.from_event(ev)
+                say(f"{self.device}: playing {plan.session_id}")
+                publish_device_session(self.session, plan, [self.device], announcer,
+                                       wait_subscribers_s=self.wait_subscribers_s,
+                                       stop=self.stop)
+                played += 1
+        finally:
+            announcer.pub.undeclare()
+            token.undeclare()
+            info.undeclare()
+            sub.undeclare()
+        return played

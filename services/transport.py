@@ -1,0 +1,58 @@
+"""Zenoh sessions as pbdlab opens them: peers on loopback, multicast scouting off.
+
+Every process takes ``--connect``/``--listen`` endpoints or a zenoh JSON5 config file. With
+neither, a process listens on an ephemeral loopback port and connects to the hub endpoint
+``tcp/127.0.0.1:7447``; peers find each other through the hub by gossip.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import zenoh
+
+DEFAULT_HUB = "tcp/127.0.0.1:7447"
+EPHEMERAL_LOOPBACK = "tcp/127.0.0.1:0"
+
+
+@dataclass(frozen=True)
+class TransportConfig:
+    """Where a zenoh session listens and what it connects to."""
+
+    connect: Sequence[str] = field(default_factory=tuple)
+    listen: Sequence[str] = field(default_factory=tuple)
+    config_file: Path | None = None
+    mode: str = "peer"
+
+    def resolved(self) -> tuple[list[str], list[str]]:
+        """(connect, listen) with the defaults filled in."""
+        connect, listen = list(self.connect), list(self.listen)
+        if not connect and not listen:
+            connect = [DEFAULT_HUB]
+        if not listen:
+            listen = [EPHEMERAL_LOOPBACK]
+        return connect, listen
+
+
+def zenoh_config(cfg: TransportConfig) -> zenoh.Config:
+    """A zenoh.Config for ``cfg``; a config file, when given, is the starting point."""
+    if cfg.config_file is not None:
+        conf = zenoh.Config.from_file(str(cfg.config_file))
+    else:
+        conf = zenoh.Config()
+        conf.insert_json5("mode", json.dumps(cfg.mode))
+        conf.insert_json5("scouting/multicast/enabled", "false")
+    connect, listen = cfg.resolved()
+    if cfg.config_file is None or cfg.connect:
+        conf.insert_json5("connect/endpoints", json.dumps(connect))
+    if cfg.config_file is None or cfg.listen:
+        conf.insert_json5("listen/endpoints", json.dumps(listen))
+    return conf
+
+
+def open_session(cfg: TransportConfig) -> zenoh.Session:
+    """Open a zenoh session for ``cfg`` (a context manager: ``with open_session(c) as s``)."""
+    return zenoh.open(zenoh_config(cfg))
