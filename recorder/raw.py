@@ -13,10 +13,10 @@ from dataclasses import dataclass, field
 from typing import IO
 
 from google.protobuf.message import DecodeError, Message
-from mcap.writer import CompressionType, Writer
 
 import schemas
 from recorder.errors import RecordingError
+from recorder.mcap_writer import McapWriter
 
 CHUNK_SIZE_BYTES = 256 * 1024
 QUARANTINE_PREFIX = "quarantine/"
@@ -79,7 +79,7 @@ class RawWriter:
     stream: IO[bytes]
     chunk_size: int = CHUNK_SIZE_BYTES
     channel_metadata: Callable[[str], Mapping[str, str]] | None = None
-    _writer: Writer = field(init=False)
+    _writer: McapWriter = field(init=False)
     _channels: dict[tuple[str, str], _Channel] = field(init=False, default_factory=dict)
     _quarantine: dict[str, int] = field(init=False, default_factory=dict)
     _schemas: dict[str, int] = field(init=False, default_factory=dict)
@@ -87,10 +87,8 @@ class RawWriter:
     messages: int = field(init=False, default=0)
 
     def __post_init__(self) -> None:
-        self._writer = Writer(
-            self.stream, chunk_size=self.chunk_size, compression=CompressionType.ZSTD
-        )
-        self._writer.start(profile=PROFILE, library="pbdlab recorder")
+        self._writer = McapWriter(self.stream, chunk_size=self.chunk_size, profile=PROFILE,
+                                  library="pbdlab recorder")
 
     @property
     def streams(self) -> list[StreamStats]:
@@ -121,10 +119,7 @@ class RawWriter:
         ch.stats.messages += 1
         self.messages += 1
         publish = stamp_ns if stamp_ns is not None and stamp_ns >= 0 else log_time_ns
-        self._writer.add_message(
-            ch.id, log_time=log_time_ns, data=payload, publish_time=publish,
-            sequence=(seq or 0) & 0xFFFFFFFF,
-        )
+        self._writer.add_message(ch.id, log_time_ns, payload, publish, (seq or 0) & 0xFFFFFFFF)
 
     def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
         self._writer.add_metadata(name, dict(data))
@@ -169,8 +164,7 @@ class RawWriter:
             cid = self._writer.register_channel(QUARANTINE_PREFIX + key, RAW_ENCODING, 0, meta)
             self._quarantine[key] = cid
         self.quarantined += 1
-        self._writer.add_message(cid, log_time=log_time_ns, data=payload,
-                                 publish_time=log_time_ns)
+        self._writer.add_message(cid, log_time_ns, payload, log_time_ns)
 
 
 def _seq_and_stamp(msg: Message) -> tuple[int | None, int | None]:

@@ -1,0 +1,1 @@
+"""pbdlab services/sim."""
