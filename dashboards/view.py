@@ -26,6 +26,7 @@ from mcap.records import Message as McapMessage
 from mcap.stream_reader import StreamReader
 
 from dashboards import bottle
+from recorder.errors import PbdlabError
 from schemas import ForceTorque, FrameTransform, SessionEvent, SkeletonFrame, TactileFrame
 
 log = logging.getLogger(__name__)
@@ -45,7 +46,7 @@ _MOCAP_PREFIX = "mocap/"
 M = TypeVar("M", bound=Message)
 
 
-class ViewError(ValueError):
+class ViewError(PbdlabError, ValueError):
     """A recording that cannot be viewed; the message names the file and says why."""
 
 

@@ -24,6 +24,19 @@ from recorder.errors import RecordingError
 from recorder.raw import RawWriter, StreamStats, metadata_json, open_output
 
 INFO_TIMEOUT_S = 2.0
+RECORDER_KEY = "pbd/@recorder"  # + "/<zenoh id>": each recorder's status queryable
+
+
+def received_counts(session: zenoh.Session, timeout_s: float = 2.0) -> dict[str, dict[str, int]]:
+    """Per recorder on the network (by zenoh id), samples filed so far per key."""
+    out: dict[str, dict[str, int]] = {}
+    for reply in session.get(f"{RECORDER_KEY}/*", timeout=timeout_s):
+        if reply.ok is not None:
+            try:
+                out[str(reply.ok.key_expr)] = json.loads(reply.ok.payload.to_bytes())["received"]
+            except (ValueError, KeyError, TypeError):
+                continue
+    return out
 
 
 @dataclass(frozen=True)
@@ -102,7 +115,15 @@ class Capture:
             queue.append((now(), sample))
 
         self._sub = self.session.declare_subscriber(self.cfg.keys, on_sample)
+        self._status_q = self.session.declare_queryable(
+            f"{RECORDER_KEY}/{self.session.info.zid()}", self._on_status_query)
         self._t0 = time.monotonic()
+
+    def _on_status_query(self, query: zenoh.Query) -> None:
+        """Publishers ask what reached the file before they announce STOP or exit."""
+        w = self._writer
+        received = {s.key: s.messages + s.quarantined for s in (w.streams if w else [])}
+        query.reply(query.key_expr, json.dumps({"received": received}))
 
     def wait(
         self, status: Callable[[CaptureStatus], None] | None = None, interval_s: float = 1.0
@@ -134,6 +155,7 @@ class Capture:
         """Stop receiving, write what is queued, finish the file. Raises what went wrong."""
         if self._sub is not None:
             self._sub.undeclare()
+            self._status_q.undeclare()
             self._sub = None
         self._stop.set()
         if self._thread is not None:

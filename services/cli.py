@@ -106,6 +106,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("view", help="show a recording in Rerun, or convert it to .rrd")
     p.add_argument("file", type=Path, help="MCAP recording")
     p.add_argument("--out", type=Path, help="write this .rrd instead of opening a viewer")
+    p.add_argument("--web-port", type=int, default=None,
+                   help="web viewer port when there is no display (default 9090)")
+    p.add_argument("--grpc-port", type=int, default=None,
+                   help="Rerun gRPC port (default 9876)")
     return parser
 
 

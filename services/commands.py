@@ -122,12 +122,11 @@ def cmd_view(args: argparse.Namespace) -> int:
         summary = view.mcap_to_rrd(args.file, args.out)
         _err(f"wrote {args.out} ({summary})")
         return 0
-    url = view.serve(args.file)
-    if url:
-        _err(f"serving the viewer at {url}; Ctrl-C to stop")
-        try:
-            import time
+    import time
 
+    with view.serve(args.file, web_port=args.web_port, grpc_port=args.grpc_port) as live:
+        _err(f"viewer: {live.url}  (Ctrl-C to stop)")
+        try:
             while True:
                 time.sleep(1)
         except KeyboardInterrupt:

@@ -47,10 +47,10 @@ def play(
     *,
     stop: threading.Event | None = None,
     progress: Callable[[int], None] | None = None,
-) -> int:
+) -> list[int]:
     """Put every sample of ``streams`` (one publisher each), merged in world-time order.
 
-    Returns the number of samples published; a set ``stop`` ends early.
+    Returns the number of samples published per stream; a set ``stop`` ends early.
     """
     t = np.concatenate([s.t_s for s in streams]) if streams else np.empty(0)
     which = np.concatenate([np.full(len(s), i) for i, s in enumerate(streams)]) if streams else t
@@ -59,6 +59,7 @@ def play(
     targets = (anchor_unix_ns + t[order] * (1e9 / speed)).astype(np.int64) if speed > 0 else None
     pack, now = schemas.pack_attachment, time.time_ns
     sent = 0
+    per_stream = [0] * len(streams)
     for k, (w, i) in enumerate(zip(which[order].tolist(), index[order].tolist(), strict=True)):
         if targets is not None:
             ahead = int(targets[k]) - now()
@@ -66,10 +67,11 @@ def play(
                 time.sleep(ahead / 1e9)
         s = streams[w]
         pubs[w].put(s.payloads[i], attachment=pack(int(s.seq[i]), int(s.stamp_ns[i])))
+        per_stream[w] += 1
         sent += 1
         if (sent & 0x3FF) == 0:
             if stop is not None and stop.is_set():
                 break
             if progress is not None:
                 progress(sent)
-    return sent
+    return per_stream

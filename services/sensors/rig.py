@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import zenoh
 
 import schemas
+from recorder.capture import received_counts
 from recorder.errors import PbdlabError
 from services.sensors.messages import STREAMS, PreparedStream, prepare
 from services.sensors.player import declare_publisher, play, wait_matching
@@ -112,11 +113,11 @@ def publish_device_session(
     try:
         if wait_subscribers_s > 0 and not wait_matching(pubs, wait_subscribers_s):
             raise RigError(f"no subscriber for {plan.rig} streams after {wait_subscribers_s} s")
-        play(pubs, streams, plan.anchor_unix_ns, plan.speed, stop=stop)
+        sent = play(pubs, streams, plan.anchor_unix_ns, plan.speed, stop=stop)
     finally:
         for p in pubs:
             p.undeclare()
-    counts = {s.key(plan.rig): len(s) for s in streams}
+    counts = {s.key(plan.rig): n for s, n in zip(streams, sent, strict=True)}
     for d in names:
         mine = {k: n for k, n in counts.items() if k.split("/")[2] == d}
         announcer.send(plan.event(schemas.SessionEvent.DEVICE_DONE, 0, device=d, published=mine))
@@ -136,6 +137,7 @@ class RigConfig:
     external: tuple[str, ...] = ()
     wait_subscribers_s: float = 0.0
     device_timeout_s: float = 30.0
+    delivery_timeout_s: float = 60.0
     lead_s: float = 1.0
     operator: str = "sim"
 
@@ -148,8 +150,12 @@ class RigResult:
 
 
 def run_rig(session: zenoh.Session, cfg: RigConfig,
-            status: Callable[[str], None] | None = None) -> RigResult:
-    """Announce one session, play the local devices, collect DONEs, announce STOP."""
+            status: Callable[[str], None] | None = None,
+            stop: threading.Event | None = None) -> RigResult:
+    """Announce one session, play the local devices, collect DONEs, announce STOP.
+
+    A set ``stop`` cuts the session short: STOP goes out at once with what was published.
+    """
     bottle.parse_setup(cfg.setup)
     for d in (*cfg.devices, *cfg.external):
         if d not in STREAMS:
@@ -172,6 +178,7 @@ def run_rig(session: zenoh.Session, cfg: RigConfig,
         if cfg.wait_subscribers_s > 0 and not wait_matching([announcer.pub],
                                                             cfg.wait_subscribers_s):
             raise RigError(f"no subscriber on pbd/{rig}/session after {cfg.wait_subscribers_s} s")
+        baseline = received_counts(session)
         plan = SessionPlan(rig, cfg.setup, cfg.trial, cfg.seed, cfg.speed,
                            time.time_ns() + int(cfg.lead_s * 1e9), cfg.operator)
         plan_box.append(plan)
@@ -180,11 +187,23 @@ def run_rig(session: zenoh.Session, cfg: RigConfig,
         published: dict[str, int] = {}
         if cfg.devices:
             published.update(publish_device_session(session, plan, cfg.devices, announcer,
-                                                    wait_subscribers_s=cfg.wait_subscribers_s))
+                                                    wait_subscribers_s=cfg.wait_subscribers_s,
+                                                    stop=stop))
+        if stop is not None and stop.is_set():
+            announcer.send(plan.event(schemas.SessionEvent.STOP, 0, note="interrupted"))
+            return RigResult(plan, published, time.monotonic() - t_start)
         demo = bottle.make_demonstration(cfg.setup, cfg.trial, cfg.seed)
         budget = cfg.device_timeout_s + (demo.duration_s / cfg.speed if cfg.speed > 0 else 0)
         published.update(_wait_done(done, plan, cfg.external, budget))
+        session_key = f"pbd/{rig}/session"
+        events = {session_key: 1 + len(cfg.devices),
+                  **{f"{session_key}/{d}": 1 for d in cfg.external}}
+        # Zenoh buffers what a publisher put; STOP goes out only once every recorder that
+        # was listening has filed every sample, so no process ends with data in flight.
+        _await_recorders(session, baseline, {**published, **events}, cfg.delivery_timeout_s)
         announcer.send(plan.event(schemas.SessionEvent.STOP, 0, published=published))
+        events[session_key] += 1
+        _await_recorders(session, baseline, events, cfg.delivery_timeout_s)
         say(f"session {plan.session_id} stopped: {sum(published.values())} samples")
         return RigResult(plan, published, time.monotonic() - t_start)
     finally:
@@ -193,6 +212,24 @@ def run_rig(session: zenoh.Session, cfg: RigConfig,
         sub.undeclare()
         announcer.pub.undeclare()
         token.undeclare()
+
+
+def _await_recorders(session: zenoh.Session, baseline: dict[str, dict[str, int]],
+                     expected: dict[str, int], timeout_s: float) -> None:
+    """Wait until each recorder in ``baseline`` filed ``expected`` more samples per key."""
+    deadline = time.monotonic() + timeout_s
+    while baseline:
+        now = received_counts(session)
+        lagging = [(zid, key, now[zid].get(key, 0) - base.get(key, 0), n)
+                   for zid, base in baseline.items() if zid in now
+                   for key, n in expected.items() if now[zid].get(key, 0) - base.get(key, 0) < n]
+        if not lagging:
+            return
+        if time.monotonic() > deadline:
+            zid, key, got, n = lagging[0]
+            raise RigError(f"recorder {zid} filed {got} of {n} samples of {key} "
+                           f"within {timeout_s:.0f} s")
+        time.sleep(0.05)
 
 
 def _static_info(device: str) -> Callable[[], dict[str, object]]:
@@ -261,6 +298,22 @@ def _wait_tokens(session: zenoh.Session, rig: str, names: Sequence[str], timeout
         sub.undeclare()
 
 
+STOP_WAIT_S = 120.0
+
+
+def _wait_stop(stops: queue.Queue[schemas.SessionEvent], plan: SessionPlan,
+               timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            ev = stops.get(timeout=0.2)
+        except queue.Empty:
+            continue
+        if ev.anchor_unix_ns == plan.anchor_unix_ns:
+            return True
+    return False
+
+
 class DeviceNode:
     """One device in its own process: plays every START it hears on its rig."""
 
@@ -277,6 +330,7 @@ class DeviceNode:
         """Serve sessions until ``sessions`` have been played (None: until stopped)."""
         say = status or (lambda _msg: None)
         starts: queue.Queue[schemas.SessionEvent] = queue.Queue()
+        stops: queue.Queue[schemas.SessionEvent] = queue.Queue()
 
         def on_event(sample: zenoh.Sample) -> None:
             try:
@@ -285,6 +339,8 @@ class DeviceNode:
                 return
             if ev.kind == schemas.SessionEvent.START:
                 starts.put(ev)
+            elif ev.kind == schemas.SessionEvent.STOP:
+                stops.put(ev)
 
         key = f"pbd/{self.rig}"
         sub = self.session.declare_subscriber(f"{key}/session", on_event)
@@ -307,6 +363,8 @@ class DeviceNode:
                                        wait_subscribers_s=self.wait_subscribers_s,
                                        stop=self.stop)
                 played += 1
+                # Leaving before the rig's STOP could drop samples still in zenoh's queues.
+                _wait_stop(stops, plan, STOP_WAIT_S)
         finally:
             announcer.pub.undeclare()
             token.undeclare()
