@@ -23,6 +23,19 @@ def _speed(text: str) -> float:
     return value
 
 
+def _setup(text: str) -> str:
+    from services.sim.bottle import parse_setup
+
+    try:
+        return parse_setup(text).name
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _setups(text: str) -> tuple[str, ...]:
+    return tuple(_setup(s.strip()) for s in text.split(",") if s.strip())
+
+
 def _add_transport(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("zenoh")
     g.add_argument("--connect", action="append", default=[], metavar="E",
@@ -53,14 +66,17 @@ def build_parser() -> argparse.ArgumentParser:
                                     "summarise it, write a Rerun file")
     p.add_argument("--out", type=Path, default=Path("pbdlab-demo"),
                    help="output folder (default ./pbdlab-demo)")
-    p.add_argument("--setup", default="b3c2", help="bottle/cap setup (default b3c2)")
+    p.add_argument("--setup", type=_setup, default="b3c2",
+                   help="bottle/cap setup (default b3c2)")
     _add_world(p)
     p.set_defaults(speed=0.0)
 
     p = sub.add_parser("sensors", help="run simulated sensor processes")
     dev = p.add_subparsers(dest="device", required=True, metavar="DEVICE")
     r = dev.add_parser("rig", help="announce one demonstration and run its devices")
-    r.add_argument("--setup", required=True, help="bottle/cap setup, e.g. b3c2")
+    r.add_argument("--setup", type=_setup, required=True,
+                   help="bottle/cap setup: b1c3 b2c3 b3c1 b3c2 b3c3 b3c4 b4c3 (Table 4.1), "
+                        "or the novel b5c5 b6c3")
     _add_world(r)
     r.add_argument("--rig", default="bench1", help="rig name in the key expressions")
     r.add_argument("--devices", default="ft,mocap,tactile,kinect",
@@ -98,7 +114,7 @@ def build_parser() -> argparse.ArgumentParser:
     kind = p.add_subparsers(dest="task", required=True, metavar="TASK")
     c = kind.add_parser("bottle", help="bottle-cap demonstrations, one raw file per trial")
     c.add_argument("--out", type=Path, required=True, help="dataset folder")
-    c.add_argument("--setups", default=None,
+    c.add_argument("--setups", type=_setups, default=None,
                    help="comma-separated setups (default the seven of Table 4.1)")
     c.add_argument("--trials", type=int, default=3, help="trials per setup (default 3)")
     _add_world(c, trial=False)

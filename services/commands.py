@@ -106,9 +106,8 @@ def cmd_recover(args: argparse.Namespace) -> int:
 def cmd_collect(args: argparse.Namespace) -> int:
     from services.collect import CollectConfig, collect_bottle
 
-    setups = tuple(args.setups.split(",")) if args.setups else None
     cfg = CollectConfig(out=args.out, trials=args.trials, speed=args.speed, seed=args.seed,
-                        **({"setups": setups} if setups else {}))
+                        **({"setups": args.setups} if args.setups else {}))
     result = collect_bottle(cfg)
     for line in result.lines():
         print(line)
