@@ -4,7 +4,7 @@ A publisher process pushes N force-torque samples (BLOCK, as fast as the link ta
 this process, twice: once into a subscriber that only counts (the ceiling), once into the
 pbdlab recorder writing MCAP. Zero loss is checked by reading the file back.
 
-    python -m bench.recorder_ingest [--messages 200000] [--repeats 3]
+    python -m bench.recorder_ingest [--messages 200000] [--repeats 3] [--same-process]
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections import deque
 from pathlib import Path
 
 from mcap.reader import make_reader
@@ -49,7 +50,23 @@ def _free_endpoint() -> str:
         return f"tcp/127.0.0.1:{sock.getsockname()[1]}"
 
 
-def _spawn(endpoint: str, n: int) -> subprocess.Popen[bytes]:
+class _Thread:
+    """The publisher in a thread of this process (the arrangement of notes/measured-facts)."""
+
+    def __init__(self, endpoint: str, n: int) -> None:
+        self._t = threading.Thread(target=publish, args=(endpoint, n))
+        self._t.start()
+
+    def wait(self) -> None:
+        self._t.join()
+
+
+SAME_PROCESS = False
+
+
+def _spawn(endpoint: str, n: int) -> subprocess.Popen[bytes] | _Thread:
+    if SAME_PROCESS:
+        return _Thread(endpoint, n)
     return subprocess.Popen([sys.executable, "-m", "bench.recorder_ingest", "--publish",
                              endpoint, "--messages", str(n)])
 
@@ -78,6 +95,36 @@ def ceiling(n: int) -> float:
     if count[0] != n:
         raise SystemExit(f"ceiling run lost samples: {count[0]} of {n}")
     return n / (times[1] - times[0])
+
+
+def handoff_floor(n: int) -> float:
+    """msg/s of the recorder's pattern with no work: callback appends, a thread pops.
+
+    What any Python recorder that keeps each sample pays before writing a byte.
+    """
+    endpoint = _free_endpoint()
+    q: deque[tuple[int, object]] = deque()
+    now = time.time_ns
+    with open_session(TransportConfig(listen=(endpoint,))) as s:
+        sub = s.declare_subscriber(KEY, lambda smp: q.append((now(), smp)))
+        proc = _spawn(endpoint, n)
+        done, t_first = 0, None
+        deadline = time.monotonic() + 120
+        while done < n and time.monotonic() < deadline:
+            k = len(q)
+            if not k:
+                time.sleep(0.0005)
+                continue
+            if t_first is None:
+                t_first = time.perf_counter()
+            for _ in range(k):
+                q.popleft()
+            done += k
+        t_last = time.perf_counter()
+        proc.wait()
+        sub.undeclare()
+    assert t_first is not None and done == n
+    return n / (t_last - t_first)
 
 
 def recorder(n: int, out: Path) -> float:
@@ -109,22 +156,29 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--messages", type=int, default=200_000)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--same-process", action="store_true",
+                    help="publish from a thread of this process instead of a child process")
     ap.add_argument("--publish", metavar="ENDPOINT", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    global SAME_PROCESS
+    SAME_PROCESS = args.same_process
     if args.publish:
         publish(args.publish, args.messages)
         return
-    ceil, rec = [], []
+    ceil, floor, rec = [], [], []
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(args.repeats):
             ceil.append(ceiling(args.messages))
+            floor.append(handoff_floor(args.messages))
             rec.append(recorder(args.messages, Path(tmp) / f"ingest{r}.mcap"))
-            print(f"run {r + 1}: ceiling {ceil[-1]:,.0f} msg/s, recorder {rec[-1]:,.0f} msg/s "
-                  f"(zero loss, {args.messages} msgs)", flush=True)
-    best_c, best_r = max(ceil), max(rec)
-    print(f"raw zenoh ceiling: {best_c:,.0f} msg/s (best of {args.repeats})")
-    print(f"pbdlab recorder:   {best_r:,.0f} msg/s to MCAP, zero loss (best of {args.repeats})")
-    print(f"ratio recorder/ceiling: {best_r / best_c:.2f}  (target >= 0.40 and >= 50,000 msg/s)")
+            print(f"run {r + 1}: ceiling {ceil[-1]:,.0f} msg/s, handoff {floor[-1]:,.0f} msg/s, "
+                  f"recorder {rec[-1]:,.0f} msg/s (zero loss, {args.messages} msgs)", flush=True)
+    best_c, best_f, best_r = max(ceil), max(floor), max(rec)
+    print(f"raw zenoh ceiling (count-only callback): {best_c:,.0f} msg/s (best of {args.repeats})")
+    print(f"python handoff floor (append + pop):     {best_f:,.0f} msg/s")
+    print(f"pbdlab recorder to MCAP, zero loss:      {best_r:,.0f} msg/s")
+    print(f"ratio recorder/ceiling: {best_r / best_c:.2f}   recorder/handoff: {best_r / best_f:.2f}"
+          f"   (target: >= 0.40 of the ceiling and >= 50,000 msg/s)")
 
 
 if __name__ == "__main__":

@@ -21,7 +21,7 @@ import zenoh
 
 import schemas
 from recorder.errors import RecordingError
-from recorder.raw import RawWriter, StreamStats, metadata_json, open_output
+from recorder.raw import Channel, RawWriter, StreamStats, metadata_json, open_output
 
 INFO_TIMEOUT_S = 2.0
 RECORDER_KEY = "pbd/@recorder"  # + "/<zenoh id>": each recorder's status queryable
@@ -84,6 +84,7 @@ class Capture:
         self._stop_seen_at: float | None = None
         self._expected: dict[str, int] = {}
         self._device_info: dict[str, dict[str, object]] = {}
+        self._last_channel: dict[str, tuple[zenoh.Encoding, Channel]] = {}
         self._error: RecordingError | None = None
         self._last_receive = time.monotonic()
         self._stream: IO[bytes] | None = None
@@ -219,7 +220,14 @@ class Capture:
         if sample.kind != zenoh.SampleKind.PUT:
             return
         key = str(sample.key_expr)
-        encoding = str(sample.encoding)
+        assert self._writer is not None
+        # Comparing zenoh's Encoding objects costs half of turning one into text.
+        known = self._last_channel.get(key)
+        if known is not None and sample.encoding == known[0]:
+            ch = known[1]
+        else:
+            ch = self._writer.channel(key, str(sample.encoding))
+            self._last_channel[key] = (sample.encoding, ch)
         payload = sample.payload.to_bytes()
         seq = stamp = None
         att = sample.attachment
@@ -228,9 +236,8 @@ class Capture:
                 seq, stamp = schemas.unpack_attachment(att.to_bytes())
             except ValueError:
                 pass  # a foreign attachment: the payload's own fields are used instead
-        assert self._writer is not None
-        self._writer.write(key, encoding, payload, log_ns, seq, stamp)
-        if key.endswith("/session") and encoding == _SESSION_ENCODING:
+        self._writer.write_to(ch, payload, log_ns, seq, stamp)
+        if key.endswith("/session") and ch.encoding == _SESSION_ENCODING:
             self._on_session_event(key, payload)
 
     def _on_session_event(self, key: str, payload: bytes) -> None:

@@ -62,10 +62,14 @@ class StreamStats:
 
 
 @dataclass
-class _Channel:
+class Channel:
+    """A channel of the file: where one (key, encoding) pair is filed."""
+
     id: int
+    key: str
+    encoding: str
     stats: StreamStats
-    cls: type[Message] | None  # None: recorded as bytes, never validated
+    probe: Message | None  # reused to validate payloads; None: bytes, never validated
 
 
 @dataclass
@@ -80,7 +84,7 @@ class RawWriter:
     chunk_size: int = CHUNK_SIZE_BYTES
     channel_metadata: Callable[[str], Mapping[str, str]] | None = None
     _writer: McapWriter = field(init=False)
-    _channels: dict[tuple[str, str], _Channel] = field(init=False, default_factory=dict)
+    _channels: dict[tuple[str, str], Channel] = field(init=False, default_factory=dict)
     _quarantine: dict[str, int] = field(init=False, default_factory=dict)
     _schemas: dict[str, int] = field(init=False, default_factory=dict)
     quarantined: int = field(init=False, default=0)
@@ -104,16 +108,25 @@ class RawWriter:
         stamp_ns: int | None,
     ) -> None:
         """File one sample. ``seq``/``stamp_ns`` come from the attachment when it had one."""
-        ch = self._channels.get((key, encoding)) or self._open_channel(key, encoding)
-        if ch.cls is not None:
+        self.write_to(self.channel(key, encoding), payload, log_time_ns, seq, stamp_ns)
+
+    def channel(self, key: str, encoding: str) -> Channel:
+        """The channel for ``key`` with ``encoding``, registered on first use."""
+        return self._channels.get((key, encoding)) or self._open_channel(key, encoding)
+
+    def write_to(self, ch: Channel, payload: bytes, log_time_ns: int, seq: int | None,
+                 stamp_ns: int | None) -> None:
+        """The hot path of :meth:`write`, for a caller that keeps the channel handle."""
+        probe = ch.probe
+        if probe is not None:
             try:
-                msg = ch.cls.FromString(payload)
+                probe.ParseFromString(payload)
             except DecodeError as exc:
-                self._quarantine_sample(key, encoding, payload, log_time_ns, str(exc))
+                self._quarantine_sample(ch.key, ch.encoding, payload, log_time_ns, str(exc))
                 ch.stats.quarantined += 1
                 return
             if seq is None:
-                seq, stamp_ns = _seq_and_stamp(msg)
+                seq, stamp_ns = _seq_and_stamp(probe)
         if seq is not None:
             ch.stats.account(seq)
         ch.stats.messages += 1
@@ -132,7 +145,7 @@ class RawWriter:
         self._writer.finish()
         self.stream.flush()
 
-    def _open_channel(self, key: str, encoding: str) -> _Channel:
+    def _open_channel(self, key: str, encoding: str) -> Channel:
         media, schema_name = schemas.parse_encoding(encoding)
         cls = schemas.message_type(schema_name) if media == schemas.PROTOBUF_ENCODING else None
         meta = {"zenoh_encoding": encoding}
@@ -143,7 +156,8 @@ class RawWriter:
             cid = self._writer.register_channel(key, "protobuf", schema_id, meta)
         else:
             cid = self._writer.register_channel(key, RAW_ENCODING, 0, meta)
-        ch = _Channel(cid, StreamStats(key, schema_name if cls else encoding), cls)
+        ch = Channel(cid, key, encoding, StreamStats(key, schema_name if cls else encoding),
+                     cls() if cls is not None else None)
         self._channels[(key, encoding)] = ch
         return ch
 

@@ -10,11 +10,10 @@ from __future__ import annotations
 import struct
 from typing import Any
 
+from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from google.protobuf.descriptor import FileDescriptor
 from google.protobuf.descriptor_pb2 import FileDescriptorSet
 from google.protobuf.message import Message
-
-from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 
 from schemas.force_torque_pb2 import ForceTorque
 from schemas.joint_angles_pb2 import JointAngles

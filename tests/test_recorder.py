@@ -23,7 +23,8 @@ from tests.conftest import Procs, pbdlab_cmd
 
 
 def _wrench(seq: int) -> bytes:
-    return schemas.ForceTorque(stamp_ns=1_000 + seq, seq=seq, torque_z=0.01 * seq).SerializeToString()
+    msg = schemas.ForceTorque(stamp_ns=1_000 + seq, seq=seq, torque_z=0.01 * seq)
+    return msg.SerializeToString()
 
 
 def _put(pub: zenoh.Publisher, seq: int, payload: bytes | None = None) -> None:
