@@ -10,7 +10,6 @@ pbdlab recorder writing MCAP. Zero loss is checked by reading the file back.
 from __future__ import annotations
 
 import argparse
-import socket
 import subprocess
 import sys
 import tempfile
@@ -24,7 +23,7 @@ from mcap.reader import make_reader
 import schemas
 from recorder.capture import Capture, CaptureConfig
 from services.sensors.player import declare_publisher, wait_matching
-from services.transport import TransportConfig, open_session
+from services.transport import TransportConfig, free_loopback_endpoint, open_session
 
 KEY = "pbd/bench/ft/wrench"
 
@@ -42,12 +41,6 @@ def publish(endpoint: str, n: int) -> None:
         for p, a in zip(payloads, atts, strict=True):
             pub.put(p, attachment=a)
         time.sleep(1.0)
-
-
-def _free_endpoint() -> str:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{sock.getsockname()[1]}"
 
 
 class _Thread:
@@ -73,7 +66,7 @@ def _spawn(endpoint: str, n: int) -> subprocess.Popen[bytes] | _Thread:
 
 def ceiling(n: int) -> float:
     """msg/s of a count-only subscriber, first to last sample."""
-    endpoint = _free_endpoint()
+    endpoint = free_loopback_endpoint()
     times: list[float] = []
     done = threading.Event()
     count = [0]
@@ -102,7 +95,7 @@ def handoff_floor(n: int) -> float:
 
     What any Python recorder that keeps each sample pays before writing a byte.
     """
-    endpoint = _free_endpoint()
+    endpoint = free_loopback_endpoint()
     q: deque[tuple[int, object]] = deque()
     now = time.time_ns
     with open_session(TransportConfig(listen=(endpoint,))) as s:
@@ -129,7 +122,7 @@ def handoff_floor(n: int) -> float:
 
 def recorder(n: int, out: Path) -> float:
     """msg/s through the pbdlab recorder, first sample received to last one written."""
-    endpoint = _free_endpoint()
+    endpoint = free_loopback_endpoint()
     with open_session(TransportConfig(listen=(endpoint,))) as s:
         cap = Capture(s, CaptureConfig(out=out))
         cap.start()

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -17,6 +16,7 @@ from tqdm import tqdm
 
 from recorder.errors import PbdlabError
 from services.sim.bottle import TRAINING_SETUPS, parse_setup
+from services.transport import free_loopback_endpoint
 
 RECORDER_READY_TIMEOUT_S = 60.0
 
@@ -74,12 +74,6 @@ class CollectResult:
         return out
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def _pbdlab(*args: str) -> list[str]:
     return [sys.executable, "-m", "services.cli", *args]
 
@@ -99,7 +93,7 @@ def collect_trial(cfg: CollectConfig, setup: str, trial: int) -> TrialResult:
     from services.sim.bottle import make_demonstration
 
     path = cfg.out / f"{setup}_t{trial}.raw.mcap"
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    endpoint = free_loopback_endpoint()
     t0 = time.monotonic()
     rec = subprocess.Popen(_pbdlab("record", "--out", str(path), "--until-stop", "--quiet",
                                    "--listen", endpoint),

@@ -8,6 +8,7 @@ neither, a process listens on an ephemeral loopback port and connects to the hub
 from __future__ import annotations
 
 import json
+import socket
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -56,3 +57,15 @@ def zenoh_config(cfg: TransportConfig) -> zenoh.Config:
 def open_session(cfg: TransportConfig) -> zenoh.Session:
     """Open a zenoh session for ``cfg`` (a context manager: ``with open_session(c) as s``)."""
     return zenoh.open(zenoh_config(cfg))
+
+
+def free_port() -> int:
+    """A loopback TCP port that was free a moment ago."""
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def free_loopback_endpoint() -> str:
+    """A ``tcp/127.0.0.1:PORT`` endpoint on a port that was free a moment ago."""
+    return f"tcp/127.0.0.1:{free_port()}"

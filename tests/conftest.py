@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -12,20 +11,14 @@ from pathlib import Path
 
 import pytest
 
-from services.transport import TransportConfig, open_session
+from services.transport import TransportConfig, free_loopback_endpoint, open_session
 
 REPO = Path(__file__).resolve().parents[1]
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 @pytest.fixture
 def endpoint() -> str:
-    return f"tcp/127.0.0.1:{free_port()}"
+    return free_loopback_endpoint()
 
 
 @pytest.fixture

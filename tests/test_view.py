@@ -6,7 +6,6 @@ import json
 import os
 import select
 import signal
-import socket
 import subprocess
 import sys
 import textwrap
@@ -31,6 +30,7 @@ from schemas import (
     file_descriptor_set,
     stamp_to_timestamp,
 )
+from services.transport import free_port
 
 RERUN = Path(sys.executable).with_name("rerun")
 RIG = "bench1"
@@ -401,12 +401,6 @@ def test_rrd_embeds_the_bottle_blueprint(raw: Fixture, tmp_path: Path) -> None:
     assert ["/tactile/sum"] in plotted
     assert ("3D", "/mocap", ["$origin/**"]) in views
     assert blueprint().time_panel.timeline == "receive_time"
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def test_serve_without_display_hosts_the_web_viewer(raw: Fixture, tmp_path: Path) -> None:
