@@ -33,7 +33,6 @@ from mcap.records import (
     Statistics,
     SummaryOffset,
 )
-from mcap.well_known import SchemaEncoding  # noqa: F401 - re-exported for callers
 
 MAGIC = b"\x89MCAP0\r\n"
 _MESSAGE = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, log, publish
