@@ -163,7 +163,8 @@ def run_rig(session: zenoh.Session, cfg: RigConfig,
     say = status or (lambda _msg: None)
     t_start = time.monotonic()
     rig = cfg.rig
-    token = session.liveliness().declare_token(f"pbd/{rig}/@alive/rig")
+    tokens = [session.liveliness().declare_token(f"pbd/{rig}/@alive/{name}")
+              for name in ("rig", *cfg.devices)]
     announcer = _Announcer(declare_publisher(session, f"pbd/{rig}/session",
                                              schemas.SessionEvent))
     done: queue.Queue[schemas.SessionEvent] = queue.Queue()
@@ -211,7 +212,8 @@ def run_rig(session: zenoh.Session, cfg: RigConfig,
             q.undeclare()
         sub.undeclare()
         announcer.pub.undeclare()
-        token.undeclare()
+        for token in tokens:
+            token.undeclare()
 
 
 def _await_recorders(session: zenoh.Session, baseline: dict[str, dict[str, int]],
