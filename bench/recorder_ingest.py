@@ -137,8 +137,9 @@ def recorder(n: int, out: Path) -> float:
         proc.wait()
         cap.close()
     with open(out, "rb") as f:
-        stats = make_reader(f).get_summary().statistics
-    written = stats.message_count - 0
+        summary = make_reader(f).get_summary()
+    assert summary is not None and summary.statistics is not None, f"{out} has no summary"
+    written = summary.statistics.message_count
     if written != n:
         raise SystemExit(f"recorder lost samples: wrote {written} of {n}")
     assert t_first is not None

@@ -16,7 +16,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 if TYPE_CHECKING:
-    from dashboards.view import Events, Poses, RecordingArrays, Skeleton, Tactile, Wrench
+    from recorder.reading import Events, Poses, RecordingArrays, Skeleton, Tactile, Wrench
 
 RECEIVE_TIME = "receive_time"
 TORQUE_Z = "/ft/torque_z"
@@ -72,7 +72,7 @@ def log_recording(
     rec.send_recording_start_time_nanos(data.start_ns)
     for name, values in sorted(data.metadata.items()):
         if values:
-            rec.send_property(name, rr.AnyValues(**values))
+            rec.send_property(name, rr.AnyValues(**values))  # type: ignore[arg-type]
     if data.wrench is not None:
         _log_wrench(out, data.wrench)
     if data.tactile is not None:

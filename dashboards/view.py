@@ -115,7 +115,7 @@ def mcap_to_rrd(
     rrd_path = Path(rrd_path)
     partial = rrd_path.with_name(f".{rrd_path.name}.partial")
     rec = _new_stream(data, application_id)
-    if not rec.is_enabled():
+    if not rec.is_enabled():  # type: ignore[misc]  # rerun's stub, not the call, is wrong
         raise RuntimeError(f"Rerun logging is disabled (RERUN=off); cannot write {rrd_path}")
     try:
         rec.save(partial, default_blueprint=bottle.blueprint())

@@ -249,10 +249,9 @@ class Capture:
         if ev.kind == schemas.SessionEvent.START:
             self._writer.add_metadata("session", metadata_json(_session_fields(ev)))
             info = self._query(f"{key.rsplit('/', 1)[0]}/@info/session")
-            if info and "sim_ground_truth" in info:
-                self._writer.add_metadata(
-                    "sim_ground_truth", metadata_json(info["sim_ground_truth"])
-                )
+            truth = (info or {}).get("sim_ground_truth")
+            if isinstance(truth, dict):
+                self._writer.add_metadata("sim_ground_truth", metadata_json(truth))
         elif ev.kind == schemas.SessionEvent.STOP:
             self._expected = dict(ev.published)
             self._stop_seen_at = time.monotonic()

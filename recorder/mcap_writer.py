@@ -42,6 +42,12 @@ _MESSAGE_FIXED = 2 + 4 + 8 + 8
 class McapWriter:
     """Chunked, zstd-compressed, indexed MCAP output to a binary stream."""
 
+    _parts: list[bytes]
+    _index: dict[int, list[tuple[int, int]]]
+    _chunk_len: int
+    _chunk_start: int
+    _chunk_end: int
+
     def __init__(self, stream: IO[bytes], *, chunk_size: int = 256 * 1024,
                  profile: str = "", library: str = "pbdlab") -> None:
         self._out = stream
@@ -145,8 +151,8 @@ class McapWriter:
     # -- internals -----------------------------------------------------------------------
 
     def _reset_chunk(self) -> None:
-        self._parts: list[bytes] = []
-        self._index: dict[int, list[tuple[int, int]]] = defaultdict(list)
+        self._parts = []
+        self._index = defaultdict(list)
         self._chunk_len = 0
         self._chunk_start = 2**64 - 1
         self._chunk_end = 0

@@ -10,6 +10,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from mcap.reader import make_reader
 from tqdm import tqdm
@@ -120,10 +121,10 @@ def collect_trial(cfg: CollectConfig, setup: str, trial: int) -> TrialResult:
     stats = read_stats(path)
     demo = make_demonstration(setup, trial, cfg.seed)
     return TrialResult(f"{setup}_t{trial}", path, int(stats["messages"]), int(stats["gaps"]),
-                       stats["missing"], time.monotonic() - t0, demo.duration_s)
+                       dict(stats["missing"]), time.monotonic() - t0, demo.duration_s)
 
 
-def read_stats(path: Path) -> dict[str, object]:
+def read_stats(path: Path) -> dict[str, Any]:
     """The ``recording_stats`` metadata record of a finished recording, decoded."""
     with open(path, "rb") as f:
         for m in make_reader(f).iter_metadata():

@@ -33,7 +33,8 @@ def wait_matching(pubs: Sequence[zenoh.Publisher], timeout_s: float) -> bool:
     """True once every publisher has a matching subscriber, False at the timeout."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        if all(p.matching_status.matching for p in pubs):
+        # zenoh's stubs type matching_status as bool; it is a MatchingStatus object
+        if all(p.matching_status.matching for p in pubs):  # type: ignore[attr-defined]
             return True
         time.sleep(0.01)
     return False

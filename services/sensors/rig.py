@@ -14,6 +14,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import zenoh
 
@@ -47,7 +48,8 @@ class SessionPlan:
     def session_id(self) -> str:
         return f"{self.setup}_t{self.trial}"
 
-    def event(self, kind: int, seq: int, **extra: object) -> schemas.SessionEvent:
+    def event(self, kind: schemas.SessionEvent.Kind, seq: int,
+              **extra: Any) -> schemas.SessionEvent:
         return schemas.SessionEvent(
             stamp_ns=time.time_ns(), seq=seq, kind=kind, rig=self.rig, setup=self.setup,
             trial=self.trial, session_id=self.session_id, seed=self.seed,
