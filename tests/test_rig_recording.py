@@ -166,3 +166,14 @@ def test_recording_passes_rerun_check_and_converts_without_raw_fallback(
     for component in ("pbdlab.ForceTorque:message", "pbdlab.TactileFrame:message",
                       "pbdlab.SkeletonFrame:message", "Transform3D:quaternion"):
         assert component in stats.stdout
+
+
+def test_session_channel_tells_the_protocol_in_order(hub, peer, tmp_path):
+    out = tmp_path / "events.mcap"
+    _record_rig(hub, peer, out, RigConfig(setup="b2c3", speed=0, wait_subscribers_s=10))
+    events = [schemas.SessionEvent.FromString(m.data) for m in
+              _messages(out)["pbd/bench1/session"]]
+    kinds = [schemas.SessionEvent.Kind.Name(e.kind) for e in events]
+    assert kinds == ["START", "TAP_PROTOCOL", *["DEVICE_DONE"] * 4, "STOP"]
+    assert [e.seq for e in events] == list(range(7))
+    assert all(e.session_id == "b2c3_t1" for e in events)

@@ -92,12 +92,14 @@ class _Announcer:
 
     pub: zenoh.Publisher
     seq: int = 0
+    lock: threading.Lock = field(default_factory=threading.Lock)
 
     def send(self, ev: schemas.SessionEvent) -> None:
-        ev.seq = self.seq
-        self.pub.put(ev.SerializeToString(),
-                     attachment=schemas.pack_attachment(self.seq, ev.stamp_ns))
-        self.seq += 1
+        with self.lock:
+            ev.seq, ev.stamp_ns = self.seq, time.time_ns()
+            self.pub.put(ev.SerializeToString(),
+                         attachment=schemas.pack_attachment(self.seq, ev.stamp_ns))
+            self.seq += 1
 
 
 def publish_device_session(
@@ -187,19 +189,22 @@ def run_rig(session: zenoh.Session, cfg: RigConfig,
         plan_box.append(plan)
         announcer.send(plan.event(schemas.SessionEvent.START, 0))
         say(f"session {plan.session_id} started")
+        demo = bottle.make_demonstration(cfg.setup, cfg.trial, cfg.seed)
+        marker = _tap_marker(announcer, plan, float(demo.tap_times_s[0]))
         published: dict[str, int] = {}
         if cfg.devices:
             published.update(publish_device_session(session, plan, cfg.devices, announcer,
                                                     wait_subscribers_s=cfg.wait_subscribers_s,
                                                     stop=stop))
         if stop is not None and stop.is_set():
+            marker.cancel()
             announcer.send(plan.event(schemas.SessionEvent.STOP, 0, note="interrupted"))
             return RigResult(plan, published, time.monotonic() - t_start)
-        demo = bottle.make_demonstration(cfg.setup, cfg.trial, cfg.seed)
         budget = cfg.device_timeout_s + (demo.duration_s / cfg.speed if cfg.speed > 0 else 0)
         published.update(_wait_done(done, plan, cfg.external, budget))
+        marker.join()
         session_key = f"pbd/{rig}/session"
-        events = {session_key: 1 + len(cfg.devices),
+        events = {session_key: 2 + len(cfg.devices),
                   **{f"{session_key}/{d}": 1 for d in cfg.external}}
         # Zenoh buffers what a publisher put; STOP goes out only once every recorder that
         # was listening has filed every sample, so no process ends with data in flight.
@@ -216,6 +221,21 @@ def run_rig(session: zenoh.Session, cfg: RigConfig,
         announcer.pub.undeclare()
         for token in tokens:
             token.undeclare()
+
+
+TAP_MARKER_LEAD_S = 0.5
+
+
+def _tap_marker(announcer: _Announcer, plan: SessionPlan, first_tap_s: float) -> threading.Timer:
+    """Announce TAP_PROTOCOL shortly before the first tap (a marker, not a measurement)."""
+    world_s = max(0.0, first_tap_s - TAP_MARKER_LEAD_S)
+    # As fast as possible has no schedule: the marker follows START at once.
+    wall_s = ((plan.anchor_unix_ns - time.time_ns()) / 1e9 + world_s / plan.speed
+              if plan.speed > 0 else 0.0)
+    timer = threading.Timer(max(0.0, wall_s), announcer.send, args=(plan.event(
+        schemas.SessionEvent.TAP_PROTOCOL, 0, note=f"three taps from world time {world_s:.2f} s"),))
+    timer.start()
+    return timer
 
 
 def _await_recorders(session: zenoh.Session, baseline: dict[str, dict[str, int]],
