@@ -133,6 +133,30 @@ def cmd_view(args: argparse.Namespace) -> int:
     return 0
 
 
+def demo_summary(raw: Path) -> list[str]:
+    """Per-stream counts of a recording and what the simulator says happened in it."""
+    from mcap.reader import make_reader
+
+    with open(raw, "rb") as f:
+        meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
+    streams = json.loads(meta["recording_stats"]["streams"])
+    lines = [f"  {s['key']:30s} {s['schema']:24s} {s['messages']:7d} msgs, "
+             f"{s['gaps']} sequence gaps" for s in streams]
+    truth = meta.get("sim_ground_truth", {})
+    if truth:
+        taps = ", ".join(f"{t:.3f}" for t in json.loads(truth["tap_times_s"]))
+        lines.append(f"  taps at {taps} s (world time); cap lifted at "
+                     f"{float(truth['lift_time_s']):.2f} s")
+        for c in json.loads(truth["cycles"]):
+            lines.append(f"  cycle {c['label']}: contact {c['contact_start_s']:.2f}-"
+                         f"{c['contact_end_s']:.2f} s, peak torque {c['peak_torque_nm']:.2f} N·m,"
+                         f" peak grip {c['peak_grip_n']:.1f} N")
+        clocks = json.loads(truth["devices"])
+        lines.append("  device clocks: " + ", ".join(
+            f"{d} {c['offset_s']:+.3f} s {c['drift_ppm']:+.0f} ppm" for d, c in clocks.items()))
+    return lines
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from dashboards import view
     from services.collect import CollectConfig, collect_bottle
@@ -145,6 +169,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     if not result.ok:
         return 1
     raw = result.files[0]
+    for line in demo_summary(raw):
+        print(line)
     rrd = raw.with_suffix("").with_suffix(".rrd")
     view.mcap_to_rrd(raw, rrd)
     print(f"Rerun file: {rrd}  (open with: rerun {rrd})")
