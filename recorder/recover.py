@@ -75,8 +75,10 @@ def recover(src: Path, dst: Path) -> RecoverReport:
             elif isinstance(rec, Message) and rec.channel_id in channel_ids:
                 writer.add_message(channel_ids[rec.channel_id], rec.log_time, rec.data,
                                    rec.publish_time, rec.sequence)
-                stats[rec.channel_id].messages += 1
-                stats[rec.channel_id].account(rec.sequence)
+                st = stats[rec.channel_id]
+                st.messages += 1
+                if st.schema == "protobuf":  # raw and quarantine channels have no sequence
+                    st.account(rec.sequence)
                 report.messages += 1
             elif isinstance(rec, Metadata):
                 writer.add_metadata(rec.name, rec.metadata)

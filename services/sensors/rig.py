@@ -8,6 +8,7 @@ it announces STOP with the number of samples published per key.
 
 from __future__ import annotations
 
+import functools
 import json
 import queue
 import threading
@@ -63,16 +64,22 @@ class SessionPlan:
                    ev.operator)
 
 
+@functools.lru_cache(maxsize=8)
+def demonstration(setup: str, trial: int, seed: int) -> bottle.Demonstration:
+    """The world of one session; every device and the session queryable share it."""
+    return bottle.make_demonstration(setup, trial, seed)
+
+
 def prepare_device(plan: SessionPlan, device: str) -> list[PreparedStream]:
     """Simulate one device for ``plan`` and serialise its samples."""
-    demo = bottle.make_demonstration(plan.setup, plan.trial, plan.seed)
+    demo = demonstration(plan.setup, plan.trial, plan.seed)
     s = devices.sample_device(demo, device)
     return prepare(device, s.t_s, s.seq, s.clock_ns, s.values, plan.anchor_unix_ns)
 
 
 def session_info(plan: SessionPlan) -> dict[str, object]:
     """The session queryable's reply: what the START says plus the simulator's ground truth."""
-    demo = bottle.make_demonstration(plan.setup, plan.trial, plan.seed)
+    demo = demonstration(plan.setup, plan.trial, plan.seed)
     truth = dict(demo.ground_truth())
     truth["devices"] = devices.ground_truth_devices(demo)
     truth["anchor_unix_ns"] = plan.anchor_unix_ns
@@ -189,7 +196,7 @@ def run_rig(session: zenoh.Session, cfg: RigConfig,
         plan_box.append(plan)
         announcer.send(plan.event(schemas.SessionEvent.START, 0))
         say(f"session {plan.session_id} started")
-        demo = bottle.make_demonstration(cfg.setup, cfg.trial, cfg.seed)
+        demo = demonstration(cfg.setup, cfg.trial, cfg.seed)
         marker = _tap_marker(announcer, plan, float(demo.tap_times_s[0]))
         published: dict[str, int] = {}
         if cfg.devices:
