@@ -105,6 +105,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--keys", default="pbd/**", help="key expression to record (default pbd/**)")
     p.add_argument("--quiet", action="store_true", help="no status line")
     _add_transport(p)
+    p.epilog = ("With neither --connect nor --listen the recorder listens on "
+                "tcp/127.0.0.1:7447, where the other processes connect by default.")
 
     p = sub.add_parser("recover", help="restore a recording whose recorder was killed")
     p.add_argument("file", type=Path, help="damaged MCAP file")

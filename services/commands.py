@@ -9,7 +9,7 @@ from pathlib import Path
 
 from recorder.capture import Capture, CaptureConfig, CaptureStatus
 from recorder.errors import PbdlabError
-from services.transport import TransportConfig, open_session
+from services.transport import DEFAULT_HUB, TransportConfig, open_session
 
 
 def _err(msg: str) -> None:
@@ -70,7 +70,10 @@ def cmd_record(args: argparse.Namespace) -> int:
     cfg = CaptureConfig(out=args.out, keys=args.keys, duration_s=args.duration,
                         until_stop=args.until_stop)
     tty = sys.stderr.isatty()
-    with open_session(_transport(args)) as session:
+    transport = _transport(args)
+    if not (args.connect or args.listen or args.zenoh_config):
+        transport = TransportConfig(listen=(DEFAULT_HUB,))  # the recorder is the hub
+    with open_session(transport) as session:
         cap = Capture(session, cfg)
         cap.start()
         _err(f"recording {args.keys} into {args.out}")

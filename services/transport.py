@@ -2,7 +2,8 @@
 
 Every process takes ``--connect``/``--listen`` endpoints or a zenoh JSON5 config file. With
 neither, a process listens on an ephemeral loopback port and connects to the hub endpoint
-``tcp/127.0.0.1:7447``; peers find each other through the hub by gossip.
+``tcp/127.0.0.1:7447``; peers find each other through the hub by gossip. The recorder is the
+hub by default: with neither flag it listens on that endpoint.
 """
 
 from __future__ import annotations
@@ -14,6 +15,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import zenoh
+
+from recorder.errors import PbdlabError
 
 DEFAULT_HUB = "tcp/127.0.0.1:7447"
 EPHEMERAL_LOOPBACK = "tcp/127.0.0.1:0"
@@ -54,9 +57,19 @@ def zenoh_config(cfg: TransportConfig) -> zenoh.Config:
     return conf
 
 
+class TransportError(PbdlabError):
+    """A zenoh session could not be opened: a port in use, a bad endpoint, a bad config."""
+
+
 def open_session(cfg: TransportConfig) -> zenoh.Session:
     """Open a zenoh session for ``cfg`` (a context manager: ``with open_session(c) as s``)."""
-    return zenoh.open(zenoh_config(cfg))
+    try:
+        return zenoh.open(zenoh_config(cfg))
+    except zenoh.ZError as exc:
+        connect, listen = cfg.resolved()
+        first = str(exc).split(" at /")[0]
+        raise TransportError(f"cannot open a zenoh session (listen {', '.join(listen)}; "
+                             f"connect {', '.join(connect) or 'none'}): {first}") from None
 
 
 def free_port() -> int:
