@@ -87,3 +87,11 @@ def test_record_cli_prints_gaps_at_exit(tmp_path, endpoint):
     assert "pbd/bench1/ft/wrench" in err and "gaps" in err
     assert "every sample the publishers announced is in the file" in err
     assert Path(tmp_path / "r.mcap").stat().st_size > 100_000
+
+
+def test_endpoint_in_use_is_a_one_line_error(hub, endpoint, tmp_path):
+    res = run("record", "--out", str(tmp_path / "r.mcap"), "--listen", endpoint,
+              "--duration", "1", timeout=60)
+    assert res.returncode == 2 and "Traceback" not in res.stderr
+    last = res.stderr.strip().splitlines()[-1]
+    assert endpoint in last and "cannot open a zenoh session" in last
