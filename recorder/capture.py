@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import IO
 
 import zenoh
+from google.protobuf.message import DecodeError
 
 import schemas
 from recorder.errors import RecordingError
@@ -243,8 +244,8 @@ class Capture:
     def _on_session_event(self, key: str, payload: bytes) -> None:
         try:
             ev = schemas.SessionEvent.FromString(payload)
-        except Exception:  # noqa: BLE001 - already quarantined by the writer
-            return
+        except DecodeError:
+            return  # already quarantined by the writer
         assert self._writer is not None
         if ev.kind == schemas.SessionEvent.START:
             self._writer.add_metadata("session", metadata_json(_session_fields(ev)))

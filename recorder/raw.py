@@ -98,25 +98,13 @@ class RawWriter:
     def streams(self) -> list[StreamStats]:
         return [ch.stats for ch in self._channels.values()]
 
-    def write(
-        self,
-        key: str,
-        encoding: str,
-        payload: bytes,
-        log_time_ns: int,
-        seq: int | None,
-        stamp_ns: int | None,
-    ) -> None:
-        """File one sample. ``seq``/``stamp_ns`` come from the attachment when it had one."""
-        self.write_to(self.channel(key, encoding), payload, log_time_ns, seq, stamp_ns)
-
     def channel(self, key: str, encoding: str) -> Channel:
         """The channel for ``key`` with ``encoding``, registered on first use."""
         return self._channels.get((key, encoding)) or self._open_channel(key, encoding)
 
     def write_to(self, ch: Channel, payload: bytes, log_time_ns: int, seq: int | None,
                  stamp_ns: int | None) -> None:
-        """The hot path of :meth:`write`, for a caller that keeps the channel handle."""
+        """File one sample into ``ch``; ``seq``/``stamp_ns`` come from its attachment, if any."""
         probe = ch.probe
         if probe is not None:
             try:

@@ -16,7 +16,7 @@ from mcap.reader import make_reader
 from tqdm import tqdm
 
 from recorder.errors import PbdlabError
-from services.sim.bottle import TRAINING_SETUPS, parse_setup
+from services.sim.bottle import TRAINING_SETUPS, make_demonstration, parse_setup
 from services.transport import free_loopback_endpoint
 
 RECORDER_READY_TIMEOUT_S = 60.0
@@ -91,8 +91,6 @@ def _end(proc: subprocess.Popen[bytes]) -> None:
 
 def collect_trial(cfg: CollectConfig, setup: str, trial: int) -> TrialResult:
     """Record one trial: start a recorder, run the rig against it, check nothing was lost."""
-    from services.sim.bottle import make_demonstration
-
     path = cfg.out / f"{setup}_t{trial}.raw.mcap"
     endpoint = free_loopback_endpoint()
     t0 = time.monotonic()

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 
 import numpy as np
 import zenoh
@@ -47,15 +47,16 @@ def play(
     speed: float,
     *,
     stop: threading.Event | None = None,
-    progress: Callable[[int], None] | None = None,
 ) -> list[int]:
     """Put every sample of ``streams`` (one publisher each), merged in world-time order.
 
     Returns the number of samples published per stream; a set ``stop`` ends early.
     """
-    t = np.concatenate([s.t_s for s in streams]) if streams else np.empty(0)
-    which = np.concatenate([np.full(len(s), i) for i, s in enumerate(streams)]) if streams else t
-    index = np.concatenate([np.arange(len(s)) for s in streams]) if streams else t
+    if not streams:
+        return []
+    t = np.concatenate([s.t_s for s in streams])
+    which = np.concatenate([np.full(len(s), i) for i, s in enumerate(streams)])
+    index = np.concatenate([np.arange(len(s)) for s in streams])
     order = np.argsort(t, kind="stable")
     targets = (anchor_unix_ns + t[order] * (1e9 / speed)).astype(np.int64) if speed > 0 else None
     pack, now = schemas.pack_attachment, time.time_ns
@@ -70,9 +71,6 @@ def play(
         pubs[w].put(s.payloads[i], attachment=pack(int(s.seq[i]), int(s.stamp_ns[i])))
         per_stream[w] += 1
         sent += 1
-        if (sent & 0x3FF) == 0:
-            if stop is not None and stop.is_set():
-                break
-            if progress is not None:
-                progress(sent)
+        if (sent & 0x3FF) == 0 and stop is not None and stop.is_set():
+            break
     return per_stream

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import zenoh
+from google.protobuf.message import DecodeError
 
 import schemas
 from recorder.capture import received_counts
@@ -179,7 +180,8 @@ def run_rig(session: zenoh.Session, cfg: RigConfig,
     announcer = _Announcer(declare_publisher(session, f"pbd/{rig}/session",
                                              schemas.SessionEvent))
     done: queue.Queue[schemas.SessionEvent] = queue.Queue()
-    sub = session.declare_subscriber(f"pbd/{rig}/session/**", _collect_done(done))
+    sub = session.declare_subscriber(f"pbd/{rig}/session/**",
+                                     _route_events({schemas.SessionEvent.DEVICE_DONE: done}))
     plan_box: list[SessionPlan] = []
     info_q = session.declare_queryable(f"pbd/{rig}/@info/session",
                                        _reply_json(lambda: session_info(plan_box[0])))
@@ -268,14 +270,19 @@ def _static_info(device: str) -> Callable[[], dict[str, object]]:
     return lambda: info
 
 
-def _collect_done(out: queue.Queue[schemas.SessionEvent]) -> Callable[[zenoh.Sample], None]:
+def _route_events(
+    routes: dict[int, queue.Queue[schemas.SessionEvent]],
+) -> Callable[[zenoh.Sample], None]:
+    """A subscriber callback that queues session events by kind; others are ignored."""
+
     def on_sample(sample: zenoh.Sample) -> None:
         try:
             ev = schemas.SessionEvent.FromString(sample.payload.to_bytes())
-        except Exception:  # noqa: BLE001 - someone else's bad payload is not the rig's problem
-            return
-        if ev.kind == schemas.SessionEvent.DEVICE_DONE:
-            out.put(ev)
+        except DecodeError:
+            return  # someone else's bad payload; the recorder quarantines it
+        target = routes.get(ev.kind)
+        if target is not None:
+            target.put(ev)
 
     return on_sample
 
@@ -362,16 +369,8 @@ class DeviceNode:
         say = status or (lambda _msg: None)
         starts: queue.Queue[schemas.SessionEvent] = queue.Queue()
         stops: queue.Queue[schemas.SessionEvent] = queue.Queue()
-
-        def on_event(sample: zenoh.Sample) -> None:
-            try:
-                ev = schemas.SessionEvent.FromString(sample.payload.to_bytes())
-            except Exception:  # noqa: BLE001
-                return
-            if ev.kind == schemas.SessionEvent.START:
-                starts.put(ev)
-            elif ev.kind == schemas.SessionEvent.STOP:
-                stops.put(ev)
+        on_event = _route_events({schemas.SessionEvent.START: starts,
+                                  schemas.SessionEvent.STOP: stops})
 
         key = f"pbd/{self.rig}"
         sub = self.session.declare_subscriber(f"{key}/session", on_event)
