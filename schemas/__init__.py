@@ -15,6 +15,7 @@ from google.protobuf.descriptor import FileDescriptor
 from google.protobuf.descriptor_pb2 import FileDescriptorSet
 from google.protobuf.message import Message
 
+from schemas.aligned_pb2 import ObjectState, Segment, Series
 from schemas.force_torque_pb2 import ForceTorque
 from schemas.joint_angles_pb2 import JointAngles
 from schemas.robot_pb2 import RobotCommand, RobotState
@@ -35,6 +36,9 @@ MESSAGE_TYPES: dict[str, type[Message]] = {
         RobotCommand,
         RobotState,
         FrameTransform,
+        ObjectState,
+        Segment,
+        Series,
     )
 }
 
@@ -102,8 +106,11 @@ __all__ = [
     "ForceTorque",
     "FrameTransform",
     "JointAngles",
+    "ObjectState",
     "RobotCommand",
     "RobotState",
+    "Segment",
+    "Series",
     "SessionEvent",
     "SkeletonFrame",
     "TactileFrame",

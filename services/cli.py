@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 from collections.abc import Sequence
@@ -120,6 +121,30 @@ def build_parser() -> argparse.ArgumentParser:
                    help="comma-separated setups (default the seven of Table 4.1)")
     c.add_argument("--trials", type=int, default=3, help="trials per setup (default 3)")
     _add_world(c, trial=False)
+
+    p = sub.add_parser(
+        "align", help="put a raw recording (or a dataset folder) on one 100 Hz clock by its taps",
+        description="Find the three synchronisation taps in every channel, put every channel "
+                    "on one clock (t = 0 at the last tap), resample to 100 Hz, low-pass, "
+                    "derive cap angle, torque, grip force and hand position, and cut the "
+                    "turning cycles by contact (labels <setup>_<cycle>).")
+    p.add_argument("source", type=Path, help="raw MCAP recording, or a folder of *.raw.mcap")
+    p.add_argument("--out", type=Path, required=True,
+                   help="aligned MCAP file to write (a folder when SOURCE is a folder)")
+    p.add_argument("--report", type=Path, default=None,
+                   help="also write the alignment report as JSON (file mode; in folder mode "
+                        "every file gets <session>.alignment.json)")
+    p.add_argument("--cutoff-hz", type=float, default=10.0,
+                   help="low-pass cut-off after resampling, Hz (default 10)")
+    p.add_argument("--filter-order", type=int, default=2,
+                   help="Butterworth order, applied forward and backward (default 2)")
+    p.add_argument("--max-gap-samples", type=float, default=4.0,
+                   help="a source gap longer than this many sample periods stays a gap "
+                        "(default 4)")
+    p.add_argument("--no-skeleton-refine", action="store_true",
+                   help="time the Kinect by its taps only, not by its hand path")
+    p.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1),
+                   help="worker processes in folder mode (default: up to 2)")
 
     p = sub.add_parser("view", help="show a recording in Rerun, or convert it to .rrd")
     p.add_argument("file", type=Path, help="MCAP recording")

@@ -117,6 +117,41 @@ def cmd_collect(args: argparse.Namespace) -> int:
     return 0 if result.ok else 1
 
 
+def cmd_align(args: argparse.Namespace) -> int:
+    from recorder.align import AlignParams
+    from services.align_files import align_dataset, align_file
+
+    try:
+        params = AlignParams(cutoff_hz=args.cutoff_hz, filter_order=args.filter_order,
+                             max_gap_samples=args.max_gap_samples,
+                             refine_skeleton=not args.no_skeleton_refine)
+    except ValueError as exc:
+        raise PbdlabError(str(exc)) from None
+    if args.source.is_dir():
+        from tqdm import tqdm
+
+        def progress(it, total):  # type: ignore[no-untyped-def]
+            return tqdm(it, total=total, desc="aligning", unit="file", file=sys.stderr,
+                        disable=None)
+
+        dataset = align_dataset(args.source, args.out, params, jobs=max(1, args.jobs),
+                                progress=progress)
+        for line in dataset.lines():
+            print(line)
+        return 0 if dataset.ok else 1
+    if not args.source.exists():
+        raise PbdlabError(f"{args.source}: no such file or folder")
+    if args.out.is_dir():
+        raise PbdlabError(f"{args.out} is a folder; give the aligned file to write")
+    result = align_file(args.source, args.out, args.report, params)
+    if result.error is not None:
+        raise PbdlabError(result.error)
+    print(result.line())
+    if args.report is not None:
+        print(f"report: {args.report}")
+    return 0
+
+
 def cmd_view(args: argparse.Namespace) -> int:
     from dashboards import view
 

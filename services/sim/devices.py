@@ -279,16 +279,19 @@ _VALUES = {
 }
 
 
-def sample_device(demo: Demonstration, device: str, *, seed_offset: int = 0) -> DeviceSamples:
+def sample_device(
+    demo: Demonstration, device: str, *, seed_offset: int = 0, clock: DeviceClock | None = None
+) -> DeviceSamples:
     """Sample ``demo`` over world time [0, ``demo.duration_s``] as ``device`` would.
 
     Deterministic for (demo's setup, trial, seed, ``device``, ``seed_offset`` ≥ 0); the clock
-    does not depend on ``seed_offset``, only the timing, drops and noise do.
+    does not depend on ``seed_offset``, only the timing, drops and noise do. ``clock``
+    replaces the device's own (for sweeps over offsets, drifts and jitters).
     """
     spec = _spec(device)
     if int(seed_offset) != seed_offset or seed_offset < 0:
         raise ValueError(f"seed_offset must be an integer ≥ 0, found {seed_offset!r}")
-    clock = device_clock(demo, device)
+    clock = clock or device_clock(demo, device)
     rng = _rng(demo, device, 2, int(seed_offset))
     t_all = _acquisition_times(spec, clock, demo.duration_s, rng)
     drop = _dropouts(spec, len(t_all), rng)
