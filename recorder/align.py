@@ -321,32 +321,21 @@ def _guided(times: np.ndarray, heights: np.ndarray, pattern: np.ndarray, tol_s: 
             last: bool = False) -> list[np.ndarray]:
     """Strong triples of candidates spaced like ``pattern``, earliest (or ``last``) first.
 
-    For a channel too noisy to pick its taps out alone (a 30 Hz skeleton), the reference's
-    spacing says where the second and third pulse must be.
+    For a channel whose taps do not stand apart by themselves (a stray pulse close by), the
+    reference's spacing says which three candidates are the taps.
     """
     offsets = pattern - pattern[0]
     scored: list[tuple[float, np.ndarray]] = []
-    seen: set[tuple[int, ...]] = set()
-    # Anchor each candidate at each tap of the pattern; a pulse too weak to be a candidate
-    # is looked for where the pattern puts it, as long as the other two are candidates.
-    for t_i in times:
-        for k in range(3):
-            start = t_i - offsets[k]
-            picks, approx = [], []
-            for off in offsets:
-                d = np.abs(times - (start + off))
-                j = int(np.argmin(d))
-                if d[j] <= tol_s:
-                    picks.append(j)
-                    approx.append(times[j])
-                else:
-                    approx.append(start + off)
-            key = tuple(sorted(set(picks)))
-            if len(key) >= 2 and key not in seen:
-                seen.add(key)
-                scored.append((float(heights[list(key)].sum()) * len(key) / 3.0,
-                               np.array(approx)))
-    scored.sort(key=lambda s: s[1][0])
+    for i, t_i in enumerate(times):
+        picks = [i]
+        for off in offsets[1:]:
+            d = np.abs(times - (t_i + off))
+            j = int(np.argmin(d))
+            if d[j] > tol_s:
+                break
+            picks.append(j)
+        if len(picks) == 3:
+            scored.append((float(heights[picks].sum()), times[picks]))
     if not scored:
         return []
     # Of the triples nearly as strong as the best, the earliest is the start (the latest the
@@ -651,7 +640,9 @@ def _bracket(t_src: np.ndarray, grid: np.ndarray, max_gap_samples: float
     i = np.clip(np.searchsorted(t_src, grid, side="right") - 1, 0, len(t_src) - 2)
     span = t_src[i + 1] - t_src[i]
     frac = np.where(span > 0, (grid - t_src[i]) / np.where(span > 0, span, 1.0), 0.0)
-    valid = (grid >= t_src[0]) & (grid <= t_src[-1]) & (span <= max_gap_samples * period)
+    on_sample = (np.abs(grid - t_src[i]) < 1e-6) | (np.abs(grid - t_src[i + 1]) < 1e-6)
+    valid = (grid >= t_src[0]) & (grid <= t_src[-1]) & (
+        (span <= max_gap_samples * period) | on_sample)
     return i, np.clip(frac, 0.0, 1.0), valid
 
 

@@ -149,7 +149,8 @@ def _write(w: McapWriter, aligned: Aligned, rig: str,
     obj_cols = np.column_stack([d["cap_angle_rad"], d["torque_nm"], d["grip_force_n"],
                                 d["hand_position_m"]])
     streams: list[tuple[int, np.ndarray, np.ndarray]] = []  # channel, rows, tick indices
-    obj_meta: dict[str, str] = {"rate_hz": "100", "units": "rad, N·m, N, m", "clock": "common, t=0 last tap",
+    obj_meta: dict[str, str] = {"rate_hz": "100", "units": "rad, N·m, N, m",
+                                "clock": "common, t=0 last tap",
                 "contact_patches": json.dumps(list(aligned.contact_patches))}
     cid = channel(f"{prefix}/object", schemas.ObjectState, obj_meta)
     streams.append((cid, _encode_object(t_ns, obj_cols, contact), np.arange(len(t_ns))))

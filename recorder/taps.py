@@ -156,16 +156,15 @@ def fit_pulse(
 
     w0 = 0.5 * (w_lo + w_hi)
     p0 = np.array([ts[np.argmax(xs)], w0, amp0, base0, 0.0])
-    lower = [-0.5 * w_hi, 0.5 * w_lo, 0.0, -np.inf, -np.inf]
-    upper = [0.5 * w_hi, 2.0 * w_hi, np.inf, np.inf, np.inf]
-    p0 = np.clip(p0, np.array(lower) + 1e-12, np.array(upper) - 1e-12)
     scale = [0.1 * w0, 0.25 * w0, amp0, amp0, amp0 / w0]
+    # Unbounded Levenberg-Marquardt (MINPACK) is ~10x faster here than the bounded
+    # trust-region solver; implausible results are rejected below instead.
     try:
-        fit = least_squares(residual, p0, jac=jacobian, bounds=(lower, upper), x_scale=scale)
+        fit = least_squares(residual, p0, jac=jacobian, method="lm", x_scale=scale)
     except ValueError:
         return None
     c, w, a = fit.x[:3]
-    if not fit.success or a <= 0 or abs(c) > 0.5 * w_hi:
+    if not fit.success or a <= 0 or abs(c) > 0.5 * w_hi or not 0.5 * w_lo <= w <= 2.0 * w_hi:
         return None
     dof = max(len(xs) - len(p0), 1)
     rms = float(np.sqrt(np.sum(fit.fun**2) / dof))
