@@ -1,8 +1,13 @@
-"""pbdlab dashboards: raw recordings in the Rerun viewer.
+"""pbdlab dashboards: raw recordings and aligned files in the Rerun viewer.
 
-- :mod:`dashboards.view`: ``read_recording`` (MCAP → arrays), ``mcap_to_rrd`` (an .rrd with the
-  layout embedded), ``serve`` (native or web viewer), ``ViewError``.
-- :mod:`dashboards.bottle`: the bottle-cap layout (``blueprint``) and ``log_recording``.
+- :mod:`dashboards.view`: ``mcap_to_rrd`` (an .rrd with the layout embedded), ``serve`` (native
+  or web viewer), ``is_aligned`` (by the MCAP header's profile), ``read_recording``,
+  ``ViewError``. Either kind of file opens; the header picks the layout.
+- :mod:`dashboards.bottle`: the raw bottle-cap layout (``blueprint``) and ``log_recording``, on
+  host receive time.
+- :mod:`dashboards.aligned`: the aligned layout (``blueprint``, after the thesis' Fig. 4-9:
+  torque, cap angle and grip force with each turning cycle marked) and ``log_aligned``, on the
+  common clock (t = 0 at the last tap).
 
 Nothing is imported here, so importing one dashboard does not load Rerun for another.
 """

@@ -1,7 +1,10 @@
-"""Raw pbdlab recordings in Rerun: save an .rrd, or serve a live view.
+"""pbdlab recordings in Rerun: save an .rrd, or serve a live view.
 
-Decoding is recorder.reading's: every message, nothing resampled. The common timeline is the
-host receive time (MCAP ``log_time``), because each device stamps on its own clock.
+Either kind of file opens. A raw recording (decoded by recorder.reading: every message, nothing
+resampled) is shown on host receive time (MCAP ``log_time``), because each device stamps on its
+own clock, with the bottle-cap layout. An aligned file (header profile ``pbdlab-aligned``, read
+by recorder.aligned_io) is shown on its common clock, t = 0 at the last tap, with the aligned
+layout (cycles marked). The header's profile alone decides which.
 """
 
 from __future__ import annotations
@@ -9,19 +12,25 @@ from __future__ import annotations
 import os
 import sys
 import uuid
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import TracebackType
+from typing import TYPE_CHECKING
 from urllib.parse import quote
 
 import rerun as rr
+import rerun.blueprint as rrb
 
-from dashboards import bottle
+from dashboards import aligned, bottle
 from recorder.reading import (
     RecordingArrays,
     RecordingReadError,
     read_recording,
 )
+
+if TYPE_CHECKING:
+    from recorder.aligned_io import AlignedFile
 
 DEFAULT_GRPC_PORT = 9876
 DEFAULT_WEB_PORT = 9090
@@ -30,7 +39,10 @@ ViewError = RecordingReadError
 
 @dataclass(frozen=True)
 class ViewSummary:
-    """What a conversion or a live view showed: messages per topic, shown and skipped."""
+    """What a conversion or a live view showed: messages per topic, shown and skipped.
+
+    ``kind`` is ``raw`` or ``aligned``, the file's kind and so the layout it was shown with.
+    """
 
     mcap_path: Path
     rrd_path: Path | None
@@ -39,6 +51,7 @@ class ViewSummary:
     messages: dict[str, int]
     skipped: dict[str, int]
     truncated: bool
+    kind: str = "raw"
 
     @classmethod
     def of(cls, data: RecordingArrays, rrd_path: Path | None = None) -> ViewSummary:
@@ -50,6 +63,23 @@ class ViewSummary:
             messages=dict(data.messages),
             skipped=dict(data.skipped),
             truncated=data.truncated,
+        )
+
+    @classmethod
+    def of_aligned(cls, data: AlignedFile, rrd_path: Path | None = None) -> ViewSummary:
+        prefix = f"pbd/{data.rig}/aligned"
+        messages = {f"{prefix}/object": len(data.t_s)}
+        messages |= {f"{prefix}/{name}": len(t) for name, (t, _, _) in sorted(data.series.items())}
+        messages[f"{prefix}/segments"] = len(data.segments)
+        return cls(
+            mcap_path=data.path,
+            rrd_path=rrd_path,
+            rig=data.rig,
+            duration_s=float(data.t_s[-1] - data.t_s[0]) if len(data.t_s) else 0.0,
+            messages=messages,
+            skipped={},
+            truncated=False,
+            kind="aligned",
         )
 
 
@@ -84,15 +114,68 @@ class LiveView:
 # --- edges: files and viewers ----------------------------------------------------------------
 
 
-def recording_id(data: RecordingArrays) -> str:
-    """A stable id for this recording: the same file gives the same id, two files two ids."""
+def recording_id(data: RecordingArrays | AlignedFile) -> str:
+    """A stable id for this recording: the same file gives the same id, two files two ids.
+
+    An aligned file and the raw recording it came from get different ids.
+    """
     session = data.metadata.get("session", {})
-    key = f"pbdlab:{data.rig}:{session.get('session_id', data.path.stem)}:{data.start_ns}"
+    name = session.get("session_id", data.path.stem)
+    if isinstance(data, RecordingArrays):
+        key = f"pbdlab:{data.rig}:{name}:{data.start_ns}"
+    else:
+        key = f"pbdlab-aligned:{data.rig}:{name}:{data.alignment.get('zero_unix_ns')}"
     return str(uuid.uuid5(uuid.NAMESPACE_URL, key))
 
 
-def _new_stream(data: RecordingArrays, application_id: str) -> rr.RecordingStream:
-    return rr.RecordingStream(application_id, recording_id=recording_id(data))
+@dataclass(frozen=True)
+class _Dashboard:
+    """A file ready to show: its layout, its logger and what the view will say it showed."""
+
+    blueprint: rrb.Blueprint
+    log: Callable[[rr.RecordingStream, bool | None], None]
+    recording_id: str
+    summary: ViewSummary
+
+
+def is_aligned(path: str | os.PathLike[str]) -> bool:
+    """Whether ``path`` is an aligned file, by its MCAP header's profile.
+
+    Anything whose header cannot be read (missing, not MCAP) is not; the raw reader then says
+    what is wrong with it.
+    """
+    from mcap.reader import make_reader
+
+    from recorder.aligned_io import PROFILE
+
+    try:
+        with open(path, "rb") as f:
+            return make_reader(f).get_header().profile == PROFILE
+    except Exception:  # whatever the header reader raises, the file is not an aligned one
+        return False
+
+
+def _open(mcap_path: str | os.PathLike[str], rig: str | None) -> _Dashboard:
+    """Read either kind of file and pick its layout and logger."""
+    if not is_aligned(mcap_path):
+        raw = read_recording(mcap_path, rig=rig)
+        return _Dashboard(
+            blueprint=bottle.blueprint(),
+            log=lambda rec, strict: bottle.log_recording(rec, raw, strict=strict),
+            recording_id=recording_id(raw),
+            summary=ViewSummary.of(raw),
+        )
+    from recorder.aligned_io import read_aligned
+
+    data = read_aligned(mcap_path)
+    if rig is not None and rig != data.rig:
+        raise RecordingReadError(f"{data.path}: an aligned file of rig {data.rig!r}, not {rig!r}")
+    return _Dashboard(
+        blueprint=aligned.blueprint(),
+        log=lambda rec, strict: aligned.log_aligned(rec, data, strict=strict),
+        recording_id=recording_id(data),
+        summary=ViewSummary.of_aligned(data),
+    )
 
 
 def mcap_to_rrd(
@@ -102,24 +185,27 @@ def mcap_to_rrd(
     application_id: str = "pbdlab",
     rig: str | None = None,
 ) -> ViewSummary:
-    """Convert a raw recording into an .rrd with the bottle-cap blueprint embedded.
+    """Convert a recording into an .rrd with its blueprint embedded.
 
-    The file appears complete or not at all: it is written beside ``rrd_path`` and renamed.
+    A raw recording gets the bottle-cap blueprint, an aligned file the aligned one (cycles
+    marked, common clock). The file appears complete or not at all: it is written beside
+    ``rrd_path`` and renamed.
 
     Raises
     ------
     ViewError
-        As :func:`read_recording`.
+        As :func:`read_recording`, or :func:`recorder.aligned_io.read_aligned` for an aligned
+        file.
     """
-    data = read_recording(mcap_path, rig=rig)
+    board = _open(mcap_path, rig)
     rrd_path = Path(rrd_path)
     partial = rrd_path.with_name(f".{rrd_path.name}.partial")
-    rec = _new_stream(data, application_id)
+    rec = rr.RecordingStream(application_id, recording_id=board.recording_id)
     if not rec.is_enabled():  # type: ignore[misc]  # rerun's stub, not the call, is wrong
         raise RuntimeError(f"Rerun logging is disabled (RERUN=off); cannot write {rrd_path}")
     try:
-        rec.save(partial, default_blueprint=bottle.blueprint())
-        bottle.log_recording(rec, data, strict=True)
+        rec.save(partial, default_blueprint=board.blueprint)
+        board.log(rec, True)
         rec.flush()
         rec.disconnect()  # closes the file sink and writes its footer
         os.replace(partial, rrd_path)
@@ -127,7 +213,7 @@ def mcap_to_rrd(
         rec.disconnect()
         partial.unlink(missing_ok=True)
         raise
-    return ViewSummary.of(data, rrd_path)
+    return replace(board.summary, rrd_path=rrd_path)
 
 
 def has_display() -> bool:
@@ -147,7 +233,8 @@ def serve(
     rig: str | None = None,
     server_memory_limit: str = "1GiB",
 ) -> LiveView:
-    """Show a raw recording live: a native viewer if there is a display, else the web viewer.
+    """Show a recording (raw or aligned) live: a native viewer if there is a display, else the
+    web viewer.
 
     The servers bind all interfaces (Rerun's choice; the SDK has no bind option). The gRPC
     server runs until :meth:`LiveView.close`, the web viewer's HTTP server until the process
@@ -159,11 +246,11 @@ def serve(
     grpc_port : gRPC proxy port, default 9876.
     native : force the native viewer (True) or the web viewer (False); default: has a display.
     """
-    data = read_recording(mcap_path, rig=rig)
+    board = _open(mcap_path, rig)
     grpc_port = DEFAULT_GRPC_PORT if grpc_port is None else grpc_port
     native = has_display() if native is None else native
-    rec = _new_stream(data, application_id)
-    bp = bottle.blueprint()
+    rec = rr.RecordingStream(application_id, recording_id=board.recording_id)
+    bp = board.blueprint
     if native:
         bundled = Path(sys.executable).with_name("rerun")
         rr.spawn(
@@ -181,6 +268,6 @@ def serve(
         web_port = DEFAULT_WEB_PORT if web_port is None else web_port
         rr.serve_web_viewer(web_port=web_port, open_browser=False, connect_to=grpc_url)
         url = f"http://127.0.0.1:{web_port}/?url={quote(grpc_url, safe='')}"
-    bottle.log_recording(rec, data)
+    board.log(rec, None)
     rec.flush()
-    return LiveView(url=url, native=native, summary=ViewSummary.of(data), recording=rec)
+    return LiveView(url=url, native=native, summary=board.summary, recording=rec)

@@ -23,22 +23,24 @@ import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from google.protobuf.message import Message
 
 import schemas
-from recorder.align import Aligned
 from recorder.errors import RecordingError
 from recorder.mcap_writer import McapWriter
 from recorder.raw import metadata_json, open_output
 from recorder.reading import RecordingReadError
 
+if TYPE_CHECKING:  # reading an aligned file needs no scipy
+    from recorder.align import Aligned
+
 __all__ = ["AlignedFile", "read_aligned", "write_aligned", "PROFILE"]
 
 PROFILE = "pbdlab-aligned"
-_BLOCK_TICKS = 100  # messages are written in time order, one second of every channel at a time
+_BLOCK_TICKS = 1000  # messages go in time order, ten seconds of every channel at a time
 
 
 def _series_columns(aligned: Aligned) -> dict[str, tuple[str, list[str], str]]:
@@ -77,11 +79,11 @@ def _varint(n: int) -> bytes:
 
 
 def _encode_series(t_ns: np.ndarray, values: np.ndarray) -> np.ndarray:
-    """``pbdlab.Series`` payloads, one fixed-width row per tick, as a structured array."""
+    """``pbdlab.Series`` payloads (packed float32 values), one fixed-width row per tick."""
     k = values.shape[1]
-    length = _varint(8 * k)
+    length = _varint(4 * k)
     dtype = np.dtype([("tag1", "u1"), ("t", "<i8"), ("tag2", "u1"), ("len", "u1", (len(length),)),
-                      ("v", "<f8", (k,))])
+                      ("v", "<f4", (k,))])
     rows = np.zeros(len(t_ns), dtype=dtype)
     rows["tag1"] = 0x09  # field 1, fixed64
     rows["t"] = t_ns
@@ -116,8 +118,11 @@ def write_aligned(path: str | os.PathLike[str], aligned: Aligned, *, rig: str = 
     stream = open_output(str(tmp))
     try:
         with stream:
-            count = _write(McapWriter(stream, profile=PROFILE, library="pbdlab align"), aligned,
-                           rig, source_metadata or {})
+            # zstd's fast level: resampled doubles hardly compress, and level 1 cost 3× more
+            # time for a ratio within 1 % (measured on an hour of aligned data).
+            writer = McapWriter(stream, profile=PROFILE, library="pbdlab align", zstd_level=-1,
+                                chunk_size=1024 * 1024)
+            count = _write(writer, aligned, rig, source_metadata or {})
         os.replace(tmp, path)  # a reader never sees half an aligned file
     except OSError as exc:
         tmp.unlink(missing_ok=True)
@@ -168,11 +173,8 @@ def _write(w: McapWriter, aligned: Aligned, rig: str,
             a, b = np.searchsorted(idx, [lo, hi])
             if a == b:
                 continue
-            data = rows[a:b].tobytes()
-            size = rows.dtype.itemsize
-            for k, i in enumerate(idx[a:b].tolist()):
-                log = int(log_ns[i])
-                w.add_message(cid, log, data[k * size:(k + 1) * size], log, i & 0xFFFFFFFF)
+            ticks = idx[a:b]
+            w.add_fixed_messages(cid, log_ns[ticks], rows[a:b], ticks)
     seg_id = channel(f"{prefix}/segments", schemas.Segment, {"labels": "<setup>_<cycle>"})
     for seg in aligned.segments:
         start = int(round(seg.start_s * 1e9))
@@ -181,9 +183,9 @@ def _write(w: McapWriter, aligned: Aligned, rig: str,
         log = start + aligned.zero_unix_ns
         w.add_message(seg_id, log, msg.SerializeToString(), log, seg.cycle)
     w.add_metadata("alignment", metadata_json(aligned.report()))
-    for name, values in sorted(source_metadata.items()):
+    for name, record in sorted(source_metadata.items()):
         if name in ("session", "sim_ground_truth") or name.startswith("device/"):
-            w.add_metadata(name, dict(values))
+            w.add_metadata(name, dict(record))
     w.finish()
     return w.message_count
 

@@ -16,6 +16,7 @@ import zlib
 from collections import defaultdict
 from typing import IO
 
+import numpy as np
 import zstandard
 from mcap.data_stream import RecordBuilder
 from mcap.records import (
@@ -25,7 +26,6 @@ from mcap.records import (
     DataEnd,
     Footer,
     Header,
-    MessageIndex,
     Metadata,
     MetadataIndex,
     Opcode,
@@ -37,6 +37,7 @@ from mcap.records import (
 MAGIC = b"\x89MCAP0\r\n"
 _MESSAGE = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, log, publish
 _MESSAGE_FIXED = 2 + 4 + 8 + 8
+_MESSAGE_INDEX = struct.Struct("<BQHI")  # opcode, record length, channel, records length
 
 
 class McapWriter:
@@ -44,16 +45,17 @@ class McapWriter:
 
     _parts: list[bytes]
     _index: dict[int, list[tuple[int, int]]]
+    _bulk_index: dict[int, list[np.ndarray]]
     _chunk_len: int
     _chunk_start: int
     _chunk_end: int
 
     def __init__(self, stream: IO[bytes], *, chunk_size: int = 256 * 1024,
-                 profile: str = "", library: str = "pbdlab") -> None:
+                 profile: str = "", library: str = "pbdlab", zstd_level: int = 1) -> None:
         self._out = stream
         self._pos = 0
         self._chunk_size = chunk_size
-        self._zstd = zstandard.ZstdCompressor(level=1)
+        self._zstd = zstandard.ZstdCompressor(level=zstd_level)
         self._schemas: dict[int, Schema] = {}
         self._channels: dict[int, Channel] = {}
         self._chunk_indexes: list[ChunkIndex] = []
@@ -104,6 +106,43 @@ class McapWriter:
         if self._chunk_len >= self._chunk_size:
             self._finish_chunk()
 
+    def add_fixed_messages(self, channel_id: int, log_times: np.ndarray, payloads: np.ndarray,
+                           sequences: np.ndarray) -> None:
+        """Append n messages whose payloads are the rows of a structured array, in one go.
+
+        ``publish_time`` = ``log_time``. Records are built as one numpy structured array, so
+        writing a 100 Hz aligned stream costs no Python per message.
+        """
+        n = len(payloads)
+        if n == 0:
+            return
+        size = payloads.dtype.itemsize
+        rec = np.empty(n, dtype=np.dtype([("op", "u1"), ("len", "<u8"), ("ch", "<u2"),
+                                          ("seq", "<u4"), ("log", "<u8"), ("pub", "<u8"),
+                                          ("data", f"V{size}")]))
+        rec["op"] = Opcode.MESSAGE
+        rec["len"] = _MESSAGE_FIXED + size
+        rec["ch"] = channel_id
+        rec["seq"] = np.asarray(sequences, dtype=np.int64) & 0xFFFFFFFF
+        rec["log"] = log_times
+        rec["pub"] = log_times
+        rec["data"] = np.ascontiguousarray(payloads).view(f"V{size}")
+        rec_size = rec.dtype.itemsize
+        pos = 0
+        while pos < n:
+            room = max(1, (self._chunk_size - self._chunk_len) // rec_size)
+            part = rec[pos : pos + room]
+            offsets = self._chunk_len + np.arange(len(part), dtype=np.uint64) * rec_size
+            self._bulk_index[channel_id].append(
+                np.column_stack([part["log"].astype(np.uint64), offsets]))
+            self._parts.append(part.tobytes())
+            self._chunk_len += len(part) * rec_size
+            self._chunk_start = min(self._chunk_start, int(part["log"].min()))
+            self._chunk_end = max(self._chunk_end, int(part["log"].max()))
+            pos += len(part)
+            if self._chunk_len >= self._chunk_size:
+                self._finish_chunk()
+
     def flush(self) -> None:
         """Write the open chunk and push everything to the OS."""
         self._finish_chunk()
@@ -153,6 +192,7 @@ class McapWriter:
     def _reset_chunk(self) -> None:
         self._parts = []
         self._index = defaultdict(list)
+        self._bulk_index = defaultdict(list)
         self._chunk_len = 0
         self._chunk_start = 2**64 - 1
         self._chunk_end = 0
@@ -167,14 +207,25 @@ class McapWriter:
                       uncompressed_size=len(raw))
         chunk_offset = self._pos
         chunk_length = self._write_record(chunk)
-        b = RecordBuilder()
         index_offsets = {}
-        for cid, entries in self._index.items():
-            index_offsets[cid] = self._pos + b.count
-            MessageIndex(channel_id=cid, records=entries).write(b)
+        pieces = []
+        size = 0
+        # Message index records are built with numpy: the library's writer loops in Python
+        # over every (log_time, offset) pair.
+        for cid in sorted(set(self._index) | set(self._bulk_index)):
+            blocks = [np.asarray(self._index.get(cid, []), dtype=np.uint64).reshape(-1, 2),
+                      *self._bulk_index.get(cid, [])]
+            entries = np.concatenate(blocks)
+            entries = entries[np.argsort(entries[:, 1], kind="stable")]  # file order
+            body = entries.astype("<u8").tobytes()
+            record = _MESSAGE_INDEX.pack(Opcode.MESSAGE_INDEX, 2 + 4 + len(body), cid,
+                                         len(body)) + body
+            index_offsets[cid] = self._pos + size
+            pieces.append(record)
+            size += len(record)
             self._counts[cid] += len(entries)
             self._messages += len(entries)
-        index_data = b.end()
+        index_data = b"".join(pieces)
         self._write(index_data)
         self._chunk_indexes.append(ChunkIndex(
             message_start_time=self._chunk_start, message_end_time=self._chunk_end,

@@ -147,6 +147,9 @@ def cmd_align(args: argparse.Namespace) -> int:
     if result.error is not None:
         raise PbdlabError(result.error)
     print(result.line())
+    assert result.report is not None
+    for line in align_summary(result.report):
+        print(line)
     if args.report is not None:
         print(f"report: {args.report}")
     return 0
@@ -211,5 +214,42 @@ def cmd_demo(args: argparse.Namespace) -> int:
         print(line)
     rrd = raw.with_suffix("").with_suffix(".rrd")
     view.mcap_to_rrd(raw, rrd)
-    print(f"Rerun file: {rrd}  (open with: rerun {rrd})")
+    print(f"Rerun file (raw streams, receive time): {rrd}  (open with: rerun {rrd})")
+
+    from services.align_files import align_file, session_name
+
+    name = session_name(raw)
+    aligned = raw.with_name(f"{name}.aligned.mcap")
+    report = raw.with_name(f"{name}.alignment.json")
+    done = align_file(raw, aligned, report)
+    if done.error is not None:
+        raise PbdlabError(done.error)
+    assert done.report is not None
+    print(f"aligned: {aligned} (report {report})")
+    for line in align_summary(done.report):
+        print(line)
+    aligned_rrd = raw.with_name(f"{name}.aligned.rrd")
+    view.mcap_to_rrd(aligned, aligned_rrd)
+    print(f"Rerun file (aligned channels, cycles marked): {aligned_rrd}  "
+          f"(open with: rerun {aligned_rrd})")
     return 0
+
+
+def align_summary(report: dict[str, object]) -> list[str]:
+    """Per-channel clocks and the cycles of an alignment report, one line each."""
+    lines = []
+    channels = report["channels"]
+    assert isinstance(channels, dict)
+    for name, c in channels.items():
+        if name == report["reference"]:
+            lines.append(f"  clock {name:8s} reference: t = 0 at its last tap pulse")
+            continue
+        drift = f", drift {c['drift_ppm']:+.1f} ppm" if c["drift_ppm"] is not None else ""
+        lines.append(f"  clock {name:8s} offset {c['offset_s']:+.6f} s vs {report['reference']}"
+                     f"{drift}, tap fit residual {c['residual_s'] * 1e3:.2f} ms ({c['method']})")
+    segments = report["segments"]
+    assert isinstance(segments, list)
+    for seg in segments:
+        lines.append(f"  cycle {seg['label']} (phase {seg['phase']}): "
+                     f"{seg['start_s']:.2f}-{seg['end_s']:.2f} s after the last tap")
+    return lines

@@ -145,9 +145,10 @@ def test_a_shifted_channel_is_shifted_back() -> None:
 
 def test_drift_is_estimated_from_the_end_taps() -> None:
     demo = make_demonstration(SETUP, TRIAL, SEED)
-    clocks = {d: DeviceClock(offset_s=1.0 + k, drift_ppm=ppm, jitter_s=DEVICE_SPECS[d].stamp_jitter_s)
-              for k, (d, ppm) in enumerate((("ft", 0.0), ("mocap", 300.0), ("tactile", -200.0),
-                                            ("kinect", 50.0)))}
+    drifts = (("ft", 0.0), ("mocap", 300.0), ("tactile", -200.0), ("kinect", 50.0))
+    clocks = {d: DeviceClock(offset_s=1.0 + k, drift_ppm=ppm,
+                             jitter_s=DEVICE_SPECS[d].stamp_jitter_s)
+              for k, (d, ppm) in enumerate(drifts)}
     aligned = align(simulated_recording(SETUP, TRIAL, SEED, clocks=clocks))
     assert aligned.reference == "ft"
     assert aligned.clocks["mocap"].drift_ppm == pytest.approx(300.0, abs=15.0)
@@ -167,6 +168,9 @@ def test_cycles_match_the_simulated_contacts(sim_aligned) -> None:
     for seg, cyc in zip(aligned.segments, demo.cycles, strict=True):
         assert seg.start_s == pytest.approx(cyc.contact_start_s - t3, abs=0.06)
         assert seg.end_s == pytest.approx(cyc.contact_end_s - t3, abs=0.06)
+    # the resampled cap rotation is one smooth path through every half turn
+    q = aligned.streams["cap_rotation"][aligned.valid["cap_rotation"]]
+    assert np.min(np.sum(q[1:] * q[:-1], axis=1)) > 0.9
     # the derived signals follow the simulated cap and torque
     t_world = aligned.t_s + t3
     ok = aligned.valid["cap_angle_rad"] & (t_world > 0) & (t_world < demo.duration_s)
@@ -291,7 +295,9 @@ def test_truncated_raw_file_is_aligned_from_what_it_holds(recorded: Path, tmp_pa
     report = json.loads((tmp_path / "r.json").read_text())
     assert report["truncated_source"] is True
     assert 0 < len(report["segments"]) <= 6
-    assert all(c["drift_ppm"] is None for c in report["channels"].values())  # no end taps
+    for c in report["channels"].values():  # no end taps: one triple, no drift from taps
+        assert len(c["pulse_times_s"]) == 3
+        assert c["drift_ppm"] is None or c["method"] == "taps+trajectory"
 
 
 def test_a_file_that_is_not_a_recording_is_one_line_error(tmp_path: Path) -> None:

@@ -13,7 +13,7 @@ from tests.conftest import REPO, pbdlab_cmd
 
 COMMANDS = [[], ["demo"], ["sensors"], ["sensors", "rig"], ["sensors", "ft"],
             ["sensors", "mocap"], ["sensors", "tactile"], ["sensors", "kinect"], ["record"],
-            ["recover"], ["collect"], ["collect", "bottle"], ["view"]]
+            ["recover"], ["collect"], ["collect", "bottle"], ["align"], ["view"]]
 
 
 def run(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
@@ -33,6 +33,9 @@ def test_every_command_has_help(cmd):
     (["recover", "/nonexistent/x.mcap", "--out", "/tmp/y.mcap"], "/nonexistent/x.mcap"),
     (["collect", "bottle", "--out", "/tmp/pbdlab-x", "--setups", "b1c3,zz"], "zz"),
     (["view", "/nonexistent/y.mcap", "--out", "/tmp/y.rrd"], "/nonexistent/y.mcap"),
+    (["align", "/nonexistent/z.raw.mcap", "--out", "/tmp/z.mcap"], "/nonexistent/z.raw.mcap"),
+    (["align", "/nonexistent/z.raw.mcap", "--out", "/tmp/z.mcap", "--cutoff-hz", "70"],
+     "cutoff_hz"),
 ])
 def test_bad_input_is_one_line_naming_what_was_wrong(args, needle):
     res = run(*args, timeout=60)

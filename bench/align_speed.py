@@ -1,0 +1,117 @@
+"""Aligning against real time: read + align + write of a long four-stream raw recording.
+
+A raw file of ``--minutes`` of the simulated rig (ft 1 kHz, mocap 2 × 120 Hz, tactile 100 Hz
+with 36 patches, Kinect 30 Hz; one simulated trial repeated back to back on continuous device
+clocks) is written with the recorder's own writer, then aligned as ``pbdlab align`` does.
+Prints each stage's time, the × real-time figure (target ≥ 300 ×: an hour in under 12 s), and
+in the same run the reference ``mcap`` reader's time just to iterate the same file, the
+baseline a reader written on the reference library would start from.
+
+    python -m bench.align_speed [--minutes 60] [--keep FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from recorder.align import align
+from recorder.aligned_io import write_aligned
+from recorder.raw import RawWriter, metadata_json
+from recorder.reading import read_recording
+from services.sensors.messages import prepare
+from services.sim.bottle import make_demonstration
+from services.sim.devices import DEVICES, device_info, sample_device
+
+TARGET_X = 300.0
+RIG = "bench1"
+ANCHOR_NS = 1_800_000_000_000_000_000
+
+
+def write_long_recording(path: Path, minutes: float, setup: str = "b3c2") -> float:
+    """Write ``minutes`` of rig data to ``path``; returns the recorded span, s."""
+    demo = make_demonstration(setup, 1, 0)
+    samples = {d: sample_device(demo, d) for d in DEVICES}
+    tiles = max(1, int(np.ceil(minutes * 60.0 / demo.duration_s)))
+
+    def channel_metadata(key: str) -> dict[str, str]:
+        return metadata_json(device_info(key.split("/")[2]))
+
+    with path.open("wb") as f:
+        w = RawWriter(f, channel_metadata=channel_metadata)
+        w.add_metadata("session", {"rig": RIG, "setup": setup, "trial": "1",
+                                   "session_id": f"{setup}_t1", "seed": "0"})
+        for k in range(tiles):
+            shift_ns = int(round(k * demo.duration_s * 1e9))
+            streams = []
+            for d in DEVICES:
+                s = samples[d]
+                n_seq = int(s.seq[-1]) + 1
+                streams += prepare(d, s.t_s, s.seq + np.uint64(k * n_seq), s.clock_ns,
+                                   s.values, ANCHOR_NS + shift_ns)
+            # File the tile's samples in time order, as a recorder receives them.
+            rows = [(int(st.t_s[i] * 1e9) + shift_ns, j, i) for j, st in enumerate(streams)
+                    for i in range(len(st))]
+            rows.sort()
+            chans = [w.channel(st.key(RIG), f"application/protobuf;{st.cls.DESCRIPTOR.full_name}")
+                     for st in streams]
+            for t_ns, j, i in rows:
+                st = streams[j]
+                w.write_to(chans[j], st.payloads[i], ANCHOR_NS + t_ns, int(st.seq[i]),
+                           int(st.stamp_ns[i]))
+            w.flush()
+        w.finish()
+    return tiles * demo.duration_s
+
+
+def reference_iteration_s(path: Path) -> tuple[float, int]:
+    """Seconds for the reference mcap reader to iterate every message, and the count."""
+    from mcap.reader import make_reader
+
+    t0 = time.perf_counter()
+    n = 0
+    with path.open("rb") as f:
+        for _ in make_reader(f).iter_messages():
+            n += 1
+    return time.perf_counter() - t0, n
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--minutes", type=float, default=60.0, help="recording length (default 60)")
+    ap.add_argument("--keep", type=Path, default=None, help="keep the raw file here")
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory(prefix="pbdlab-align-speed-") as tmp:
+        raw = args.keep or Path(tmp) / "long.raw.mcap"
+        t0 = time.perf_counter()
+        span_s = write_long_recording(raw, args.minutes)
+        print(f"wrote {raw.stat().st_size / 1e6:.0f} MB, {span_s / 60:.1f} min of rig data "
+              f"in {time.perf_counter() - t0:.1f} s (setup, not measured)")
+        t_ref, n_msgs = reference_iteration_s(raw)
+        t0 = time.perf_counter()
+        rec = read_recording(raw)
+        t1 = time.perf_counter()
+        aligned = align(rec)
+        t2 = time.perf_counter()
+        write_aligned(Path(tmp) / "long.aligned.mcap", aligned, rig=rec.rig,
+                      source_metadata=rec.metadata)
+        t3 = time.perf_counter()
+    total = t3 - t0
+    print(f"messages: {n_msgs}; cycles found: {len(aligned.segments)}")
+    print(f"read  {t1 - t0:7.2f} s   ({(t1 - t0) / n_msgs * 1e6:.2f} µs/msg)")
+    print(f"align {t2 - t1:7.2f} s")
+    print(f"write {t3 - t2:7.2f} s")
+    print(f"total {total:7.2f} s for {span_s:.0f} s of recording -> {span_s / total:.0f}x real "
+          f"time (target >= {TARGET_X:.0f}x: {'PASS' if span_s / total >= TARGET_X else 'MISS'}"
+          f"); one hour would take {3600 * total / span_s:.1f} s")
+    print(f"baseline: reference mcap reader just iterating the file: {t_ref:.2f} s "
+          f"({span_s / t_ref:.0f}x real time); pbdlab read+align+write / that = "
+          f"{total / t_ref:.2f}")
+
+
+if __name__ == "__main__":
+    main()
