@@ -16,7 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -28,7 +28,7 @@ from tqdm import tqdm
 from recorder.align import CHANNELS, Aligned, align
 from recorder.reading import RecordingArrays, read_recording
 from services.sim.bottle import TRAINING_SETUPS
-from services.sim.devices import DEVICE_SPECS, DeviceClock
+from services.sim.devices import DEVICE_SPECS, DeviceClock, DeviceSpec
 from services.sim.recording import simulated_recording
 
 MEDIAN_TARGET_MS = 0.5
@@ -168,6 +168,7 @@ class TrialResult:
     zero_err_s: dict[str, float] = field(default_factory=dict)
     drift_err_ppm: dict[str, float] = field(default_factory=dict)
     baseline_err_s: dict[str, float] = field(default_factory=dict)
+    sigma_s: dict[str, float] = field(default_factory=dict)
     methods: dict[str, str] = field(default_factory=dict)
     clocks: dict[str, dict[str, Any]] = field(default_factory=dict)
 
@@ -185,6 +186,7 @@ def _score(res: TrialResult, aligned: Aligned, truth: Truth) -> None:
     res.reference = ref
     for name, clock in aligned.clocks.items():
         res.methods[name] = clock.method
+        res.sigma_s[name] = clock.offset_sigma_s
         if name != ref:
             res.offset_err_s[name] = clock.offset_s - truth.offset_s(name, ref)
         zero = clock.to_common(np.array([truth.stamp_ns(name)], dtype=np.int64))
@@ -249,10 +251,12 @@ def sweep_params(n: int, seed: int = SWEEP_SEED) -> list[dict[str, Any]]:
 
 def run_simulated(trials: list[tuple[str, str, int, int]], desc: str,
                   clocks: list[dict[str, DeviceClock]] | None = None,
-                  repeats: int = 1) -> list[TrialResult]:
+                  repeats: int = 1, specs: dict[str, DeviceSpec] | None = None
+                  ) -> list[TrialResult]:
     results = []
     for i, (name, setup, trial, seed) in enumerate(tqdm(trials, desc=desc, leave=False)):
-        rec = simulated_recording(setup, trial, seed, clocks=clocks[i] if clocks else None)
+        rec = simulated_recording(setup, trial, seed, clocks=clocks[i] if clocks else None,
+                                  specs=specs)
         results.append(evaluate(name, rec, repeats=repeats))
     return results
 
@@ -295,6 +299,8 @@ def summarise(results: list[TrialResult]) -> dict[str, Any]:
                           "median": float(np.median(drift)) if drift else None,
                           "max": float(np.max(drift)) if drift else None},
             "reference_in": sum(r.reference == ch for r in results),
+            "fit_sigma_ms_median": float(np.median(sig)) * 1e3 if (
+                sig := [r.sigma_s[ch] for r in results if ch in r.sigma_s]) else None,
         }
     ok = [r for r in results if r.error is None]
     return {"trials": len(results), "failed": len(results) - len(ok),
@@ -329,13 +335,15 @@ def _verdict(s: dict[str, Any]) -> str:
 def print_summary(title: str, summary: dict[str, Any]) -> None:
     print(f"\n{title}: {summary['trials']} trials, {summary['failed']} failed")
     print(f"{'channel':8} {'ref':>3} | {'offset err ms med/max':>21} {'':6}| "
-          f"{'zero err ms med/max':>19} {'':6}| {'baseline xcorr ms':>17} | drift err ppm")
+          f"{'zero err ms med/max':>19} {'':6}| {'baseline xcorr ms':>17} | drift err ppm"
+          f" | fit σ ms")
     for ch, s in summary["channels"].items():
         d = s["drift_ppm"]
         drift = f"{d['median']:6.2f} / {d['max']:6.2f}" if d["n"] else "   —"
+        sig = s["fit_sigma_ms_median"]
         print(f"{ch:8} {s['reference_in']:3d} | {_fmt(s['offset']):>21} {_verdict(s['offset'])}| "
               f"{_fmt(s['zero']):>19} {_verdict(s['zero'])}| {_fmt(s['baseline_offset']):>17} | "
-              f"{drift}")
+              f"{drift:>15} | {sig:.3f}" if sig is not None else "")
     for name, msg in summary["failures"].items():
         print(f"  FAILED {name}: {msg}")
 
@@ -367,20 +375,29 @@ def main() -> None:
     ap.add_argument("--dataset", type=Path, default=None,
                     help="use the *.raw.mcap files in DIR instead of simulating the 21 trials")
     ap.add_argument("--json", type=Path, default=None, metavar="OUT", help="write all numbers")
+    ap.add_argument("--kinect-noise-mm", type=float, default=None,
+                    help="simulate the Kinect with this joint noise σ instead of its own "
+                         f"({DEVICE_SPECS['kinect'].position_noise_m * 1e3:g} mm), to see "
+                         "where the data rather than the method limits the skeleton clock")
     ap.add_argument("--repeats", type=int, default=3,
                     help="time align() on the dataset trials as the best of this many calls")
     args = ap.parse_args()
     t_start = time.perf_counter()
+    specs = None
+    if args.kinect_noise_mm is not None:
+        specs = {"kinect": replace(DEVICE_SPECS["kinect"],
+                                   position_noise_m=args.kinect_noise_mm * 1e-3)}
+        print(f"Kinect joint noise σ set to {args.kinect_noise_mm:g} mm")
     align(simulated_recording(TRAINING_SETUPS[0], 1, 0))  # warm-up, not timed
     if args.dataset is not None:
         data, data_title = run_files(args.dataset, args.repeats), f"dataset {args.dataset}"
     else:
-        data = run_simulated(dataset_trials(), "21 trials", repeats=args.repeats)
+        data = run_simulated(dataset_trials(), "21 trials", repeats=args.repeats, specs=specs)
         data_title = "21-trial dataset (simulated, seed 0, default clocks)"
     params = sweep_params(args.trials_sweep)
     sweep = run_simulated([(f"sweep{i:03d}_{p['setup']}_t{p['trial']}_s{p['seed']}", p["setup"],
                             p["trial"], p["seed"]) for i, p in enumerate(params)],
-                          "sweep", [p["clocks"] for p in params])
+                          "sweep", [p["clocks"] for p in params], specs=specs)
     summaries = {"dataset": summarise(data), "sweep": summarise(sweep)}
     print(f"targets: |error| median <= {MEDIAN_TARGET_MS} ms, max <= {MAX_TARGET_MS} ms; "
           f"'ref' = trials where the channel was the reference (its offset is 0 by definition)")

@@ -118,7 +118,8 @@ class ChannelClock:
     ``drift_ppm`` its rate relative to the reference (None with one tap triple);
     ``pulses_s`` the pulse times on the common clock, ``pulse_sigma_s`` their 1-σ from the
     shape fit, ``residual_s`` the rms of the pulse times about the fitted clock line,
-    ``method`` ``taps`` or ``taps+trajectory``.
+    ``offset_sigma_s`` the offset's 1-σ propagated from the fits (noise only, not model
+    error), ``method`` ``taps`` or ``taps+trajectory``.
     """
 
     channel: str
@@ -132,6 +133,7 @@ class ChannelClock:
     residual_s: float
     method: str
     tap_offset_s: float | None = None
+    offset_sigma_s: float = float("nan")
 
     def to_common(self, stamp_ns: np.ndarray) -> np.ndarray:
         """Device stamps (int64 ns) → common clock, s."""
@@ -149,6 +151,7 @@ class ChannelClock:
             "pulse_sigma_s": list(self.pulse_sigma_s),
             "residual_s": self.residual_s,
             "method": self.method,
+            "offset_sigma_s": self.offset_sigma_s,
             "tap_offset_s": self.offset_s if self.tap_offset_s is None else self.tap_offset_s,
         }
 
@@ -466,6 +469,7 @@ def _clocks(signals: dict[str, _Signal], taps: dict[str, _Taps], ref: str) -> di
     ref_t = np.array([p.time_s for p in _all(taps[ref])])
     ref_zero = ref_t[2]
     ref_zero_ns = ref_sig.origin_ns + int(round(ref_zero * 1e9))
+    ref_sigma = np.array([p.sigma_s for p in _all(taps[ref])])
     out = {}
     for name in taps:
         sig = signals[name]
@@ -473,14 +477,18 @@ def _clocks(signals: dict[str, _Signal], taps: dict[str, _Taps], ref: str) -> di
         own = np.array([p.time_s for p in pulses])
         sigma = np.array([p.sigma_s for p in pulses])
         common = ref_t[: len(own)] - ref_zero  # reference pulses on the common clock
-        if len(own) == 3 or name == ref:
-            rate = 1.0
-            a = float(np.average(own - common, weights=1.0 / np.maximum(sigma, 1e-6) ** 2))
-        else:
-            w = 1.0 / np.maximum(sigma, 1e-6)
-            design = np.stack([np.ones(len(common)), common], axis=1)
-            coef = np.linalg.lstsq(design * w[:, None], own * w, rcond=None)[0]
-            a, rate = float(coef[0]), float(coef[1])
+        # Both channels' pulse timing errors enter each pair; weights are 1/σ².
+        ref_var = 0.0 if name == ref else ref_sigma[: len(own)] ** 2
+        pair_var = np.maximum(sigma, 1e-7) ** 2 + ref_var
+        one_line = len(own) == 3 or name == ref
+        design = np.stack([np.ones(len(common)), common], axis=1)[:, : 1 if one_line else 2]
+        weights = 1.0 / pair_var
+        normal = design.T @ (design * weights[:, None])
+        coef = np.linalg.solve(normal, design.T @ ((own - (common if one_line else 0.0)) * weights))
+        a, rate = float(coef[0]), (1.0 if one_line else float(coef[1]))
+        a_sigma = float(np.sqrt(np.linalg.inv(normal)[0, 0]))
+        if name == ref:
+            a_sigma = float(sigma[2])  # the zero is its last start pulse
         zero_ns = sig.origin_ns + int(round(a * 1e9))
         resid = own - (a + rate * common)
         dof = max(len(own) - (1 if rate == 1.0 else 2), 1)
@@ -495,6 +503,7 @@ def _clocks(signals: dict[str, _Signal], taps: dict[str, _Taps], ref: str) -> di
             pulse_sigma_s=tuple(float(s) for s in sigma),
             residual_s=float(np.sqrt(np.sum(resid**2) / dof)) if name != ref else 0.0,
             method="taps",
+            offset_sigma_s=a_sigma,
         )
     if taps[ref].end is None:
         out[ref] = _replace(out[ref], drift_ppm=None)
@@ -555,10 +564,11 @@ def _skeleton_clock(rec: RecordingArrays, sig: _Signal, clocks: dict[str, Channe
     tap_zero = float(np.average(own - np.array(common), weights=w))
     resid = own - np.array(common) - tap_zero
     zero_s, rate, method = tap_zero, 1.0, "taps"
+    sigma_s = float(1.0 / np.sqrt(np.sum(w)))
     if params.refine_skeleton:
         fit = _register(tk[keep] - tap_zero, pk[keep], tm, pm, params.skeleton_drift_prior_ppm)
         if fit is not None:
-            shift, gain = fit  # common t = (device t − tap_zero)·(1 + gain) + shift
+            shift, gain, sigma_s = fit  # common t = (device t − tap_zero)·(1 + gain) + shift
             zero_s, rate, method = tap_zero - shift / (1.0 + gain), 1.0 / (1.0 + gain), \
                 "taps+trajectory"
     zero_ns = sig.origin_ns + int(round(zero_s * 1e9))
@@ -571,6 +581,7 @@ def _skeleton_clock(rec: RecordingArrays, sig: _Signal, clocks: dict[str, Channe
         pulse_sigma_s=tuple(float(x) for x in sigma),
         residual_s=float(np.sqrt(np.sum(resid**2) / max(len(own) - 1, 1))), method=method,
         tap_offset_s=(sig.origin_ns + int(round(tap_zero * 1e9)) - ref.zero_ns) * 1e-9,
+        offset_sigma_s=float(np.hypot(sigma_s, clocks["mocap"].offset_sigma_s)),
     )
 
 
@@ -594,14 +605,14 @@ def _coarse_lag(tm: np.ndarray, pm: np.ndarray, tk: np.ndarray, pk: np.ndarray) 
 
 
 def _register(tk: np.ndarray, pk: np.ndarray, tm: np.ndarray, pm: np.ndarray,
-              drift_prior_ppm: float) -> tuple[float, float] | None:
+              drift_prior_ppm: float) -> tuple[float, float, float] | None:
     """Time map ``tk → tk·(1 + rate) + shift`` that best matches the hand path ``pk`` to ``pm``.
 
     Gauss-Newton on the residual after the best rigid camera→world fit (Kabsch) at each step.
     The relative rate is weakly determined by one trial of noisy 30 Hz data, so it carries a
     zero-mean Gaussian prior of ``drift_prior_ppm`` (σ; 0 fixes it): a MAP estimate, which
     removes the bias a free-running clock puts on a shift fitted over the whole path.
-    Returns (shift s, rate) or None when the path does not constrain them.
+    Returns (shift s, rate, 1-σ of the shift s) or None when the path does not constrain them.
     """
     vm = np.gradient(pm, tm, axis=0)
     x = np.zeros(2)  # shift s, rate (dimensionless)
@@ -634,7 +645,9 @@ def _register(tk: np.ndarray, pk: np.ndarray, tm: np.ndarray, pm: np.ndarray,
         x += step
         if abs(step[0]) < 1e-6 and abs(step[1]) < 1e-7:
             break
-    return (float(x[0]), float(x[1])) if abs(x[0]) < 0.1 else None
+    if abs(x[0]) >= 0.1:
+        return None
+    return float(x[0]), float(x[1]), float(np.sqrt(np.linalg.inv(normal)[0, 0]))
 
 
 def _interp_rows(t: np.ndarray, tp: np.ndarray, fp: np.ndarray) -> np.ndarray:

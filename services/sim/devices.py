@@ -280,15 +280,16 @@ _VALUES = {
 
 
 def sample_device(
-    demo: Demonstration, device: str, *, seed_offset: int = 0, clock: DeviceClock | None = None
+    demo: Demonstration, device: str, *, seed_offset: int = 0, clock: DeviceClock | None = None,
+    spec: DeviceSpec | None = None,
 ) -> DeviceSamples:
     """Sample ``demo`` over world time [0, ``demo.duration_s``] as ``device`` would.
 
     Deterministic for (demo's setup, trial, seed, ``device``, ``seed_offset`` ≥ 0); the clock
-    does not depend on ``seed_offset``, only the timing, drops and noise do. ``clock``
-    replaces the device's own (for sweeps over offsets, drifts and jitters).
+    does not depend on ``seed_offset``, only the timing, drops and noise do. ``clock`` and
+    ``spec`` replace the device's own (for sweeps over clocks and sensor noise).
     """
-    spec = _spec(device)
+    spec = spec or _spec(device)
     if int(seed_offset) != seed_offset or seed_offset < 0:
         raise ValueError(f"seed_offset must be an integer ≥ 0, found {seed_offset!r}")
     clock = clock or device_clock(demo, device)

@@ -18,6 +18,7 @@ from services.sim.bottle import JOINT_NAMES, PATCH_AREA_MM2, PATCH_NAMES, make_d
 from services.sim.devices import (
     DEVICES,
     DeviceClock,
+    DeviceSpec,
     device_clock,
     device_info,
     sample_device,
@@ -36,9 +37,10 @@ def simulated_recording(
     *,
     devices: tuple[str, ...] = DEVICES,
     clocks: Mapping[str, DeviceClock] | None = None,
+    specs: Mapping[str, DeviceSpec] | None = None,
     end_taps: bool = True,
 ) -> RecordingArrays:
-    """The arrays of one simulated trial; ``clocks`` replace devices' own clocks.
+    """The arrays of one simulated trial; ``clocks`` and ``specs`` replace devices' own.
 
     The ``sim_ground_truth`` metadata holds each device's true clock, as a rig recording's does.
     """
@@ -55,7 +57,7 @@ def simulated_recording(
     poses: dict[str, Poses] = {}
     for device in devices:
         clock = clocks.get(device) or device_clock(demo, device)
-        s = sample_device(demo, device, clock=clock)
+        s = sample_device(demo, device, clock=clock, spec=(specs or {}).get(device))
         truth["devices"][device] = {"offset_s": clock.offset_s, "drift_ppm": clock.drift_ppm,
                                     "jitter_s": clock.jitter_s}
         metadata[f"device/{device}"] = metadata_json(device_info(device))
