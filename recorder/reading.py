@@ -1,8 +1,10 @@
 """Reading raw pbdlab recordings: every message of an MCAP file decoded into arrays.
 
-One pass with mcap's stream reader, so a file cut short (a killed recorder) is read up to the
-cut. Arrays are sorted by host receive time (MCAP ``log_time``); device stamps are kept as
-they are, each on its own clock.
+One front-to-back pass (:mod:`recorder.mcap_scan`), so a file cut short (a killed recorder) is
+read up to the cut. The four sensor streams are decoded with numpy straight from the payload
+bytes, with protobuf for any payload that does not have the usual layout; session events go
+through protobuf. Arrays are sorted by host receive time (MCAP ``log_time``); device stamps
+are kept as they are, each on its own clock.
 """
 
 from __future__ import annotations
@@ -11,17 +13,24 @@ import json
 import logging
 import os
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Any, TypeVar
+from typing import Any, TypeVar
 
 import numpy as np
 from google.protobuf.message import DecodeError, Message
-from mcap.records import Channel, Footer, McapRecord, Metadata, Schema
-from mcap.records import Message as McapMessage
-from mcap.stream_reader import StreamReader
+from numpy.lib.stride_tricks import sliding_window_view
 
 from recorder.errors import NotARecordingError
+from recorder.mcap_scan import (
+    PADDING,
+    Channel,
+    McapScan,
+    McapScanError,
+    UnsupportedCompression,
+    byte_view,
+    scan_mcap,
+)
 from schemas import ForceTorque, FrameTransform, SessionEvent, SkeletonFrame, TactileFrame
 
 log = logging.getLogger(__name__)
@@ -183,20 +192,18 @@ class RecordingArrays:
         return [s for s in found if s is not None]
 
 
-
-
-
 # --- reading ---------------------------------------------------------------------------------
 
 
-@dataclass
-class _Channel:
-    """Raw messages of one channel, gathered while scanning the file."""
+@dataclass(frozen=True, eq=False)
+class _Stream:
+    """Every message of one stream, in file order: one or more channels of a topic that share
+    an encoding and a schema name (a restarted writer registers its topics again)."""
 
-    record: Channel
-    schema: Schema | None
-    log_time: list[int] = field(default_factory=list)
-    data: list[bytes] = field(default_factory=list)
+    channel: Channel
+    log_time: np.ndarray
+    offset: np.ndarray
+    length: np.ndarray
 
 
 def read_recording(path: str | os.PathLike[str], *, rig: str | None = None) -> RecordingArrays:
@@ -217,21 +224,25 @@ def read_recording(path: str | os.PathLike[str], *, rig: str | None = None) -> R
         The file is missing, is not MCAP, or holds no pbdlab channel to show.
     """
     path = Path(path)
-    channels, metadata, start_ns, truncated = _scan(path)
-    rig = _choose_rig(path, channels, metadata, rig)
-    if start_ns is None:
+    scan = _scan(path)
+    streams = _streams(scan)
+    metadata = {m.name: dict(m.metadata) for m in scan.metadata}
+    rig = _choose_rig(path, streams, metadata, rig)
+    starts = [int(s.log_time.min()) for s in streams if len(s.log_time)]
+    if not starts:
         raise RecordingReadError(f"{path}: holds no messages")
     arrays: dict[str, Any] = {"wrench": None, "tactile": None, "skeleton": None, "events": None}
     poses: dict[str, Poses] = {}
     messages: dict[str, int] = {}
     skipped: dict[str, int] = {}
-    for ch in sorted(channels, key=lambda c: c.record.topic):
-        topic = ch.record.topic
-        if not ch.data:
+    u8 = np.frombuffer(scan.data, dtype=np.uint8)
+    for st in sorted(streams, key=lambda s: s.channel.topic):
+        topic = st.channel.topic
+        if not len(st.log_time):
             continue
-        decoded = _decode(ch, rig)
+        decoded = _decode(st, rig, scan.data, u8)
         if decoded is None:
-            skipped[topic] = skipped.get(topic, 0) + len(ch.data)
+            skipped[topic] = skipped.get(topic, 0) + len(st.log_time)
             continue
         stream, n_bad = decoded
         if n_bad:
@@ -250,84 +261,56 @@ def read_recording(path: str | os.PathLike[str], *, rig: str | None = None) -> R
     return RecordingArrays(
         path=path,
         rig=rig,
-        start_ns=start_ns,
+        start_ns=min(starts),
         poses=poses,
         metadata=metadata,
         messages=messages,
         skipped=skipped,
-        truncated=truncated,
+        truncated=not scan.complete,
         **arrays,
     )
 
 
-def _scan(path: Path) -> tuple[list[_Channel], dict[str, dict[str, str]], int | None, bool]:
-    """Gather each channel's raw messages and the metadata records in one pass.
-
-    Returns the channels, metadata by name, the first receive time (unix ns, None without
-    messages) and whether the file ended before its footer.
-    """
+def _scan(path: Path) -> McapScan:
+    """Every record of the file; a torn tail is logged and left out."""
     if not path.is_file():
         raise RecordingReadError(f"{path}: no such file")
-    schemas: dict[int, Schema] = {}
-    channels: dict[int, _Channel] = {}
-    # A topic re-registered with the same encoding and schema (a restarted writer) is one
-    # stream; the recorder gives a key another channel for each encoding it arrives in.
-    streams: dict[tuple[str, str, str], _Channel] = {}
-    metadata: dict[str, dict[str, str]] = {}
-    start_ns: int | None = None
-    complete = False
-    with path.open("rb") as f:
-        for record in _records(path, f):
-            if isinstance(record, McapMessage):
-                ch = channels.get(record.channel_id)
-                if ch is None:
-                    continue  # a message before its channel: only a corrupt file does this
-                ch.log_time.append(record.log_time)
-                ch.data.append(record.data)
-                if start_ns is None or record.log_time < start_ns:
-                    start_ns = record.log_time
-            elif isinstance(record, Channel):
-                if record.id not in channels:
-                    schema = schemas.get(record.schema_id)
-                    key = (record.topic, record.message_encoding, schema.name if schema else "")
-                    if key not in streams:
-                        streams[key] = _Channel(record, schema)
-                    channels[record.id] = streams[key]
-            elif isinstance(record, Schema):
-                schemas[record.id] = record
-            elif isinstance(record, Metadata):
-                metadata[record.name] = dict(record.metadata)
-            elif isinstance(record, Footer):
-                complete = True
-    return list(streams.values()), metadata, start_ns, not complete
+    try:
+        scan = scan_mcap(path.read_bytes())
+    except UnsupportedCompression as exc:
+        raise RecordingReadError(f"{path}: {exc}") from exc
+    except McapScanError as exc:
+        raise RecordingReadError(f"{path}: not an MCAP file ({exc})") from exc
+    if scan.tear is not None:
+        log.warning("%s: unreadable near byte %d (%s); keeping what came before",
+                    path, scan.tear.offset, scan.tear.reason)
+    return scan
 
 
-def _records(path: Path, f: IO[bytes]) -> Iterator[McapRecord]:
-    """MCAP records front to back; a torn tail ends the iteration with a warning."""
-    records = StreamReader(f).records
-    first = True
-    while True:
-        try:
-            record = next(records)
-        except StopIteration:
-            return
-        # A truncated file fails in many ways (short reads, bad lengths, torn zstd frames);
-        # whatever came before the tear is still good.
-        except Exception as exc:
-            if first:
-                raise RecordingReadError(
-                    f"{path}: not an MCAP file ({type(exc).__name__})") from exc
-            log.warning("%s: unreadable near byte %d (%s); keeping what came before",
-                        path, f.tell(), type(exc).__name__)
-            return
-        first = False
-        yield record
+def _streams(scan: McapScan) -> list[_Stream]:
+    """Channels grouped by (topic, encoding, schema name), in order of first registration."""
+    groups: dict[tuple[str, str, str], list[Channel]] = {}
+    for ch in scan.channels.values():
+        key = (ch.topic, ch.message_encoding, ch.schema.name if ch.schema else "")
+        groups.setdefault(key, []).append(ch)
+    streams = []
+    for channels in groups.values():
+        parts = [scan.messages[ch.id] for ch in channels]
+        if len(parts) == 1:
+            m = parts[0]
+            streams.append(_Stream(channels[0], m.log_time, m.offset, m.length))
+            continue
+        order = np.argsort(np.concatenate([m.index for m in parts]))
+        columns = ([getattr(m, name) for m in parts] for name in ("log_time", "offset", "length"))
+        log_time, offset, length = (np.concatenate(c)[order] for c in columns)
+        streams.append(_Stream(channels[0], log_time, offset, length))
+    return streams
 
 
 def _choose_rig(
-    path: Path, channels: list[_Channel], metadata: dict[str, dict[str, str]], rig: str | None
+    path: Path, streams: list[_Stream], metadata: dict[str, dict[str, str]], rig: str | None
 ) -> str:
-    rigs = sorted({r for ch in channels if (r := _rig_of(ch.record.topic)) is not None})
+    rigs = sorted({r for st in streams if (r := _rig_of(st.channel.topic)) is not None})
     if not rigs:
         raise RecordingReadError(f"{path}: holds no pbdlab channels (pbd/<rig>/...)")
     if rig is None:
@@ -348,14 +331,14 @@ def _rig_of(topic: str) -> str | None:
 
 
 def _decode(
-    ch: _Channel, rig: str
+    st: _Stream, rig: str, data: bytes, u8: np.ndarray
 ) -> tuple[Wrench | Poses | Tactile | Skeleton | Events, int] | None:
-    """Decode a channel the view shows; None for one it skips."""
-    topic, schema = ch.record.topic, ch.schema
+    """Decode a stream the view shows; None for one it skips."""
+    topic, schema = st.channel.topic, st.channel.schema
     prefix = f"pbd/{rig}/"
     if not topic.startswith(prefix) or schema is None:
         return None
-    if ch.record.message_encoding != "protobuf" or schema.encoding != "protobuf":
+    if st.channel.message_encoding != "protobuf" or schema.encoding != "protobuf":
         return None
     key = topic.removeprefix(prefix)
     if key.startswith(_MOCAP_PREFIX) and len(key) > len(_MOCAP_PREFIX):
@@ -364,132 +347,201 @@ def _decode(
         cls = _STREAMS.get(key)
     if cls is None or schema.name != cls.DESCRIPTOR.full_name:
         return None
-    receive_ns = np.asarray(ch.log_time, dtype=np.int64)
-    order = np.argsort(receive_ns, kind="stable")
-    msgs, ok = _parse(cls, [ch.data[i] for i in order])
-    receive_ns = receive_ns[order][ok]
-    n_bad = int(len(ok) - ok.sum())
-    meta = ch.record.metadata
+    order = np.argsort(st.log_time, kind="stable")
+    receive_ns = st.log_time[order]
+    p = _Payloads(data, u8, st.offset[order], st.length[order])
+    meta = st.channel.metadata
     if cls is ForceTorque:
-        return _wrench(topic, receive_ns, msgs), n_bad
+        return _wrench(topic, receive_ns, p)
     if cls is FrameTransform:
-        return _poses(topic, receive_ns, msgs), n_bad
+        return _poses(topic, receive_ns, p)
     if cls is TactileFrame:
-        return _tactile(topic, receive_ns, msgs, meta, n_bad)
+        return _tactile(topic, receive_ns, p, meta)
     if cls is SkeletonFrame:
-        return _skeleton(topic, receive_ns, msgs, meta), n_bad
-    return _events(topic, receive_ns, msgs), n_bad
+        return _skeleton(topic, receive_ns, p, meta)
+    msgs, ok = p.parse(cls, np.arange(len(p)))
+    return _events(topic, receive_ns[ok], msgs), len(p) - len(ok)
 
 
-def _parse(cls: type[M], payloads: list[bytes]) -> tuple[list[M], np.ndarray]:
-    """Parse each payload; the mask marks those that decoded."""
-    parse = cls.FromString
-    msgs: list[M] = []
-    ok = np.ones(len(payloads), dtype=bool)
-    for i, data in enumerate(payloads):
-        try:
-            msgs.append(parse(data))
-        except DecodeError:
-            ok[i] = False
-    return msgs, ok
+_BLOCK = 1 << 14  # rows per block: keeps the payloads and temporaries in cache
+_SIDE_BY_SIDE_MAX = 1 << 26  # bytes
 
 
-def _wrench(topic: str, receive_ns: np.ndarray, msgs: list[ForceTorque]) -> Wrench:
-    n = len(msgs)
-    values = np.array(
-        [(m.force_x, m.force_y, m.force_z, m.torque_x, m.torque_y, m.torque_z) for m in msgs],
-        dtype=np.float64,
-    ).reshape(n, 6)
-    return Wrench(
-        topic=topic,
-        receive_ns=receive_ns,
-        stamp_ns=np.fromiter((m.stamp_ns for m in msgs), np.int64, n),
-        seq=np.fromiter((m.seq for m in msgs), np.uint64, n),
-        force_n=values[:, :3],
-        torque_nm=values[:, 3:],
-    )
+@dataclass(frozen=True, eq=False)
+class _Payloads:
+    """One stream's payloads in receive order: row i is ``data[off[i]:off[i] + ln[i]]``."""
+
+    data: bytes
+    u8: np.ndarray
+    off: np.ndarray
+    ln: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.off)
+
+    def parse(self, cls: type[M], rows: np.ndarray) -> tuple[list[M], np.ndarray]:
+        """Decode ``rows`` with protobuf; the messages and the rows that decoded."""
+        data, parse = self.data, cls.FromString
+        msgs: list[M] = []
+        ok = np.ones(len(rows), dtype=bool)
+        for i, (o, n) in enumerate(zip(self.off[rows].tolist(), self.ln[rows].tolist(),
+                                       strict=True)):
+            try:
+                msgs.append(parse(data[o : o + n]))
+            except DecodeError:
+                ok[i] = False
+        return msgs, rows[ok]
+
+    def blocks(self, size: int = _BLOCK) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """The payloads ``size`` rows at a time, each block as from :func:`_side_by_side`."""
+        for i in range(0, len(self.off), size):
+            yield _side_by_side(self.u8, self.off[i : i + size], self.ln[i : i + size])
 
 
-def _poses(topic: str, receive_ns: np.ndarray, msgs: list[FrameTransform]) -> Poses:
-    n = len(msgs)
-    translation = [m.translation for m in msgs]
-    rotation = [m.rotation for m in msgs]
-    t_m = np.array([(t.x, t.y, t.z) for t in translation], dtype=np.float64).reshape(n, 3)
-    q = np.array([(r.x, r.y, r.z, r.w) for r in rotation], dtype=np.float64).reshape(n, 4)
-    stamps = np.fromiter(
-        (m.timestamp.seconds * 1_000_000_000 + m.timestamp.nanos for m in msgs), np.int64, n
-    )
-    first = msgs[0] if msgs else FrameTransform()
-    return Poses(
+def _side_by_side(u8: np.ndarray, off: np.ndarray, ln: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(buffer, start, end): the payloads copied into rows as wide as the longest, so that the
+    fast decoders' many passes find them in cache instead of all over the file's buffer. The
+    file's buffer itself when the copy would be large, or would read past its end."""
+    width = int(ln.max()) if len(ln) else 0
+    if not width or len(ln) * width > _SIDE_BY_SIDE_MAX or int(off.max()) + width > len(u8):
+        return u8, off, off + ln
+    rows = sliding_window_view(u8, width)[off]
+    buf = np.concatenate([rows.reshape(-1), np.zeros(PADDING, dtype=np.uint8)])
+    start = np.arange(len(off), dtype=np.int64) * width
+    return buf, start, start + ln
+
+
+def _wrench(topic: str, receive_ns: np.ndarray, p: _Payloads) -> tuple[Wrench, int]:
+    parts = [_wrench_fast(*block) for block in p.blocks()]
+    ok, stamp, seq, values = _joined(parts)
+    msgs, rows = p.parse(ForceTorque, np.flatnonzero(~ok))
+    if len(rows):
+        n = len(msgs)
+        stamp[rows] = np.fromiter((m.stamp_ns for m in msgs), np.int64, n)
+        seq[rows] = np.fromiter((m.seq for m in msgs), np.uint64, n)
+        values[rows] = np.array([(m.force_x, m.force_y, m.force_z, m.torque_x, m.torque_y,
+                                  m.torque_z) for m in msgs], dtype=np.float64).reshape(n, 6)
+        ok[rows] = True
+    receive_ns, stamp, seq, values = _kept(ok, receive_ns, stamp, seq, values)
+    wrench = Wrench(topic=topic, receive_ns=receive_ns, stamp_ns=stamp, seq=seq,
+                    force_n=values[:, :3], torque_nm=values[:, 3:])
+    return wrench, int(len(ok) - ok.sum())
+
+
+def _poses(topic: str, receive_ns: np.ndarray, p: _Payloads) -> tuple[Poses, int]:
+    parts = [_poses_fast(*block) for block in p.blocks()]
+    ok, stamp, translation, rotation = _joined(parts)
+    msgs, rows = p.parse(FrameTransform, np.flatnonzero(~ok))
+    if len(rows):
+        n = len(msgs)
+        stamp[rows] = np.fromiter(
+            (m.timestamp.seconds * 1_000_000_000 + m.timestamp.nanos for m in msgs), np.int64, n)
+        t = [m.translation for m in msgs]
+        q = [m.rotation for m in msgs]
+        translation[rows] = np.array([(v.x, v.y, v.z) for v in t], dtype=np.float64).reshape(n, 3)
+        rotation[rows] = np.array([(v.x, v.y, v.z, v.w) for v in q], dtype=np.float64).reshape(
+            n, 4)
+        ok[rows] = True
+    decoded = np.flatnonzero(ok)
+    first = p.parse(FrameTransform, decoded[:1])[0][0] if len(decoded) else FrameTransform()
+    receive_ns, stamp, translation, rotation = _kept(ok, receive_ns, stamp, translation, rotation)
+    poses = Poses(
         topic=topic,
         parent_frame=first.parent_frame_id,
         child_frame=first.child_frame_id or topic.rsplit("/", 1)[-1],
         receive_ns=receive_ns,
-        stamp_ns=stamps,
-        translation_m=t_m,
-        rotation_xyzw=q,
+        stamp_ns=stamp,
+        translation_m=translation,
+        rotation_xyzw=rotation,
     )
+    return poses, int(len(ok) - ok.sum())
 
 
 def _tactile(
-    topic: str,
-    receive_ns: np.ndarray,
-    msgs: list[TactileFrame],
-    meta: dict[str, str],
-    n_bad: int,
+    topic: str, receive_ns: np.ndarray, p: _Payloads, meta: dict[str, str]
 ) -> tuple[Tactile, int]:
     names = tuple(str(x) for x in _json_list(meta.get("patch_names")))
     areas = _json_list(meta.get("patch_area_mm2"))
-    lengths = np.fromiter((len(m.pressure_kpa) for m in msgs), np.int64, len(msgs))
-    n_patches = len(names) or (int(np.bincount(lengths).argmax()) if len(lengths) else 0)
+    parts = [_tactile_fast(*block) for block in p.blocks()]
+    ok, stamp, seq, lengths, at = _joined(parts)
+    at += p.off
+    fast_ok = ok.copy()
+    msgs, rows = p.parse(TactileFrame, np.flatnonzero(~ok))
+    n = len(msgs)
+    stamp[rows] = np.fromiter((m.stamp_ns for m in msgs), np.int64, n)
+    seq[rows] = np.fromiter((m.seq for m in msgs), np.uint64, n)
+    lengths[rows] = np.fromiter((len(m.pressure_kpa) for m in msgs), np.int64, n)
+    ok[rows] = True
+    n_bad = int(len(ok) - ok.sum())
+    n_patches = len(names) or (int(np.bincount(lengths[ok]).argmax()) if ok.any() else 0)
     # A frame with another patch count cannot be matched to the names and areas.
-    keep = lengths == n_patches
-    if not keep.all():
-        log.warning("%s: %d frames without %d patches; skipped", topic, (~keep).sum(), n_patches)
-    kept = [m for m, k in zip(msgs, keep, strict=True) if k]
-    pressure = np.array([m.pressure_kpa for m in kept], dtype=np.float32).reshape(
-        len(kept), n_patches
-    )
+    keep = ok & (lengths == n_patches)
+    if (ok & ~keep).any():
+        log.warning("%s: %d frames without %d patches; skipped", topic, (ok & ~keep).sum(),
+                    n_patches)
+    pressure = np.empty((len(ok), n_patches), dtype=np.float32)
+    fast = np.flatnonzero(fast_ok & keep)
+    if len(fast) and n_patches:
+        pressure[fast] = _floats(p.u8, at[fast], n_patches)
+    for i, m in zip(rows.tolist(), msgs, strict=True):
+        if keep[i]:
+            pressure[i] = m.pressure_kpa
     area = np.asarray(areas, dtype=np.float64) if len(areas) == n_patches else None
     if area is None:
         log.warning("%s: no patch_area_mm2 for %d patches; no tactile sum", topic, n_patches)
+    receive_ns, stamp, seq, pressure = _kept(keep, receive_ns, stamp, seq, pressure)
     tactile = Tactile(
         topic=topic,
         patch_names=names or tuple(f"patch_{i}" for i in range(n_patches)),
         patch_area_mm2=area,
-        receive_ns=receive_ns[keep],
-        stamp_ns=np.fromiter((m.stamp_ns for m in kept), np.int64, len(kept)),
-        seq=np.fromiter((m.seq for m in kept), np.uint64, len(kept)),
+        receive_ns=receive_ns,
+        stamp_ns=stamp,
+        seq=seq,
         pressure_kpa=pressure,
     )
-    return tactile, n_bad + int((~keep).sum())
+    return tactile, n_bad + int((ok & ~keep).sum())
+
+
+def _kept(ok: np.ndarray, *columns: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The rows of each column where ``ok``; the columns themselves when all are."""
+    return columns if ok.all() else tuple(c[ok] for c in columns)
 
 
 def _skeleton(
-    topic: str, receive_ns: np.ndarray, msgs: list[SkeletonFrame], meta: dict[str, str]
-) -> Skeleton:
+    topic: str, receive_ns: np.ndarray, p: _Payloads, meta: dict[str, str]
+) -> tuple[Skeleton, int]:
     names = tuple(str(x) for x in _json_list(meta.get("joint_names")))
-    n = len(msgs)
-    n_joints = max([len(names), *(len(m.joints) for m in msgs)])
-    position = np.full((n, n_joints, 3), np.nan)
-    state = np.zeros((n, n_joints), dtype=np.int8)
-    for i, m in enumerate(msgs):
-        joints = m.joints
-        if joints:
-            values = np.array([(j.x, j.y, j.z, j.state) for j in joints], dtype=np.float64)
-            position[i, : len(joints)] = values[:, :3]
-            state[i, : len(joints)] = values[:, 3]
+    ok, stamp, seq, body_id, count, joints = _skeleton_fast(*next(p.blocks(len(p))))
+    msgs, rows = p.parse(SkeletonFrame, np.flatnonzero(~ok))
+    n_joints = max([len(names), *count[ok].tolist(), *(len(m.joints) for m in msgs)])
+    position = np.full((len(ok), n_joints, 3), np.nan)
+    state = np.zeros((len(ok), n_joints), dtype=np.int8)
+    for j, (at, xyz, st) in enumerate(joints):
+        fast = ok[at]
+        position[at[fast], j] = xyz[fast]
+        state[at[fast], j] = st[fast]
+    for i, m in zip(rows.tolist(), msgs, strict=True):
+        stamp[i], seq[i], body_id[i] = m.stamp_ns, m.seq, m.body_id
+        if m.joints:
+            values = np.array([(j.x, j.y, j.z, j.state) for j in m.joints], dtype=np.float64)
+            position[i, : len(values)] = values[:, :3]
+            state[i, : len(values)] = values[:, 3]
+    ok[rows] = True
     names = names + tuple(f"joint_{i}" for i in range(len(names), n_joints))
-    return Skeleton(
+    receive_ns, stamp, seq, body_id, position, state = _kept(
+        ok, receive_ns, stamp, seq, body_id, position, state)
+    skeleton = Skeleton(
         topic=topic,
         joint_names=names,
         receive_ns=receive_ns,
-        stamp_ns=np.fromiter((m.stamp_ns for m in msgs), np.int64, n),
-        seq=np.fromiter((m.seq for m in msgs), np.uint64, n),
-        body_id=np.fromiter((m.body_id for m in msgs), np.uint32, n),
+        stamp_ns=stamp,
+        seq=seq,
+        body_id=body_id,
         position_m=position,
         state=state,
     )
+    return skeleton, int(len(ok) - ok.sum())
 
 
 def _events(topic: str, receive_ns: np.ndarray, msgs: list[SessionEvent]) -> Events:
@@ -519,3 +571,205 @@ def _json_list(text: str | None) -> list[Any]:
     except json.JSONDecodeError:
         return []
     return value if isinstance(value, list) else []
+
+
+# --- protobuf wire format, vectorised --------------------------------------------------------
+#
+# Each fast decoder reads a block of payloads given as (start, end) byte offsets into one
+# buffer and returns, per row, ``ok`` and the field values. A row is ok only when its bytes
+# parse completely as the one layout the decoder knows (every field present, in field order,
+# as protobuf serialises it); the values then are exactly what protobuf would decode. Other
+# rows (proto3 leaves out zero-valued fields, a field may repeat, a payload may be garbage) go
+# to protobuf's ``FromString``. Reads stay inside the buffer: offsets are clipped, and an
+# offset past a row's end only happens for rows that then fail the check on where they end.
+
+_STOP_BITS = np.uint64(0x8080808080808080)
+
+# ForceTorque after stamp_ns and seq: force_x..torque_z (fields 3..8), tag byte + 8 bytes each.
+_WRENCH_TAIL = 6 * 9
+_WRENCH_TAG_AT = 9 * np.arange(6)
+_WRENCH_TAGS = np.array([0x19, 0x21, 0x29, 0x31, 0x39, 0x41], dtype=np.uint8)
+
+# FrameTransform after its timestamp and frame ids: translation (4) {x y z}, rotation (5)
+# {x y z w}, length-delimited submessages of tagged doubles.
+_POSE_TAIL = 2 + 27 + 2 + 36
+_POSE_TAG_AT = np.array([0, 1, 2, 11, 20, 29, 30, 31, 40, 49, 58])
+_POSE_TAGS = np.array([0x22, 27, 0x09, 0x11, 0x19, 0x2A, 36, 0x09, 0x11, 0x19, 0x21],
+                      dtype=np.uint8)
+
+# SkeletonFrame.Joint as field 4: tag, length 29 {x y z, state as one byte} or 27 {x y z}.
+_JOINT = 2 + 29
+_JOINT_TAG_AT = np.array([0, 2, 11, 20])
+_JOINT_TAGS = np.array([0x22, 0x09, 0x11, 0x19], dtype=np.uint8)
+
+
+def _joined(parts: list[tuple[np.ndarray, ...]]) -> tuple[np.ndarray, ...]:
+    """Each column of the per-block results, concatenated (there is at least one block)."""
+    return tuple(np.concatenate(col) for col in zip(*parts, strict=True))
+
+
+def _byte(u8: np.ndarray, pos: np.ndarray) -> np.ndarray:
+    return u8[np.minimum(pos, len(u8) - 1)]
+
+
+def _rows(u8: np.ndarray, pos: np.ndarray, size: int) -> np.ndarray:
+    """(n, size) uint8: the ``size`` bytes at each offset (clipped into the buffer)."""
+    if len(u8) < size:
+        return np.zeros((len(pos), size), dtype=np.uint8)
+    return sliding_window_view(u8, size)[np.clip(pos, 0, len(u8) - size)]
+
+
+def _doubles(rows: np.ndarray, at: int, count: int) -> np.ndarray:
+    """(n, count) float64: tagged doubles starting at byte ``at`` of each row, 9 bytes apart."""
+    if not len(rows):
+        return np.zeros((0, count))
+    view = np.ndarray((len(rows), count), "<f8", buffer=rows, offset=at,
+                      strides=(rows.shape[1], 9))
+    return view.astype(np.float64)
+
+
+def _varint(u8: np.ndarray, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Base-128 varints at ``pos``: (low 64 bits of the value, offset after it, ok = at most
+    10 bytes)."""
+    pos = np.minimum(pos, len(u8) - 10)
+    x = byte_view(u8, "<u8")[pos]
+    stops = ~x & _STOP_BITS
+    lowest = stops & (~stops + np.uint64(1))  # 0 when all of the first 8 bytes continue
+    mask = (lowest << np.uint64(1)) - np.uint64(1)
+    value = _seven_bit_groups(x & mask)
+    n = np.bitwise_count(mask).astype(np.int64) >> 3
+    ok = np.ones(len(pos), dtype=bool)
+    long = np.flatnonzero(lowest == 0)
+    if len(long):
+        b8, b9 = (u8[pos[long] + k].astype(np.uint64) for k in (8, 9))
+        ten = b8 >= 0x80
+        value[long] |= ((b8 & np.uint64(0x7F)) << np.uint64(56)) | np.where(
+            ten, b9 << np.uint64(63), np.uint64(0))
+        n[long] += 1 + ten
+        ok[long] = ~ten | (b9 < 0x80)  # of a 10th byte only bit 0 counts, as for protobuf
+    return value, pos + n, ok
+
+
+def _seven_bit_groups(x: np.ndarray) -> np.ndarray:
+    """The low 7 bits of each of the 8 bytes of ``x``, packed into 56 bits."""
+    x = (x & np.uint64(0x007F007F007F007F)) | ((x & np.uint64(0x7F007F007F007F00)) >> 1)
+    x = (x & np.uint64(0x00003FFF00003FFF)) | ((x & np.uint64(0x3FFF00003FFF0000)) >> 2)
+    return (x & np.uint64(0x000000000FFFFFFF)) | ((x & np.uint64(0x0FFFFFFF00000000)) >> 4)
+
+
+def _stamp_seq(u8: np.ndarray, start: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``int64 stamp_ns = 1; uint64 seq = 2`` at ``start``: (ok, stamp, seq, offset after)."""
+    ok = _byte(u8, start) == 0x08
+    stamp, pos, ok_stamp = _varint(u8, start + 1)
+    ok &= ok_stamp & (_byte(u8, pos) == 0x10)
+    seq, pos, ok_seq = _varint(u8, pos + 1)
+    return ok & ok_seq, stamp.view(np.int64), seq, pos
+
+
+def _wrench_fast(u8: np.ndarray, start: np.ndarray, end: np.ndarray
+                 ) -> tuple[np.ndarray, ...]:
+    ok, stamp, seq, pos = _stamp_seq(u8, start)
+    rows = _rows(u8, pos, _WRENCH_TAIL)
+    ok &= (pos == end - _WRENCH_TAIL) & (rows[:, _WRENCH_TAG_AT] == _WRENCH_TAGS).all(axis=1)
+    return ok, stamp, seq, _doubles(rows, 1, 6)
+
+
+def _poses_fast(u8: np.ndarray, start: np.ndarray, end: np.ndarray
+                ) -> tuple[np.ndarray, ...]:
+    # timestamp (1) {int64 seconds = 1; int32 nanos = 2}, one length byte
+    ts_len = _byte(u8, start + 1).astype(np.int64)
+    ok = (_byte(u8, start) == 0x0A) & (ts_len < 0x80) & (_byte(u8, start + 2) == 0x08)
+    seconds, pos, ok_s = _varint(u8, start + 3)
+    ok &= ok_s & (_byte(u8, pos) == 0x10)
+    nanos, pos, ok_n = _varint(u8, pos + 1)
+    ok &= ok_n & (nanos < 2**31) & (pos == start + 2 + ts_len)
+    tail = end - _POSE_TAIL
+    ok &= _same_frame_ids(u8, pos, tail, ok)
+    rows = _rows(u8, tail, _POSE_TAIL)
+    ok &= (rows[:, _POSE_TAG_AT] == _POSE_TAGS).all(axis=1)
+    stamp = seconds.view(np.int64) * 1_000_000_000 + nanos.astype(np.int64)
+    return ok, stamp, _doubles(rows, 3, 3), _doubles(rows, 32, 4)
+
+
+def _same_frame_ids(u8: np.ndarray, start: np.ndarray, end: np.ndarray, ok: np.ndarray
+                    ) -> np.ndarray:
+    """Rows whose bytes between timestamp and translation equal the first ok row's, when
+    those are only parent/child frame ids (fields 2, 3) that protobuf accepts."""
+    rows = np.flatnonzero(ok & (end >= start))
+    if not len(rows):
+        return ok & (end >= start)
+    ids = u8[int(start[rows[0]]) : int(end[rows[0]])].tobytes()
+    if not _only_frame_ids(ids):
+        return np.zeros_like(ok)
+    same = ok & (end - start == len(ids))
+    # Compare 8 bytes at a time, the last word overlapping the one before.
+    words = byte_view(np.frombuffer(ids.ljust(8, b"\0"), np.uint8), "<u8")
+    at = np.unique(np.minimum(np.arange(0, len(ids), 8), max(len(ids) - 8, 0)))
+    mask = np.uint64(2 ** (8 * min(len(ids), 8)) - 1)
+    for k in at.tolist():
+        same &= (byte_view(u8, "<u8")[np.minimum(start + k, len(u8) - 8)] & mask) == words[k]
+    return same
+
+
+def _only_frame_ids(data: bytes) -> bool:
+    """True when ``data`` is a run of FrameTransform fields 2/3 (strings) and nothing else."""
+    pos = 0
+    while pos < len(data):
+        if data[pos] not in (0x12, 0x1A) or pos + 1 >= len(data) or data[pos + 1] >= 0x80:
+            return False
+        stop = pos + 2 + data[pos + 1]
+        try:
+            data[pos + 2 : stop].decode("utf-8")
+        except UnicodeDecodeError:
+            return False
+        pos = stop
+    return pos == len(data)
+
+
+def _tactile_fast(u8: np.ndarray, start: np.ndarray, end: np.ndarray
+                  ) -> tuple[np.ndarray, ...]:
+    """ok, stamp, seq, patch count and where the packed floats start in the payload."""
+    ok, stamp, seq, pos = _stamp_seq(u8, start)
+    ok &= _byte(u8, pos) == 0x1A  # repeated float pressure_kpa = 3, packed
+    size, pos, ok_size = _varint(u8, pos + 1)
+    size = size.astype(np.int64)
+    ok &= ok_size & (pos + size == end) & (size % 4 == 0)
+    return ok, stamp, seq, size // 4, pos - start
+
+
+def _floats(u8: np.ndarray, pos: np.ndarray, n: int) -> np.ndarray:
+    """(rows, n) little-endian float32 values starting at ``pos``."""
+    return _rows(u8, pos, 4 * n).view("<f4").astype(np.float32, copy=False)
+
+
+_Joints = list[tuple[np.ndarray, np.ndarray, np.ndarray]]
+
+
+def _skeleton_fast(
+    u8: np.ndarray, start: np.ndarray, end: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, _Joints]:
+    """ok, stamp, seq, body id, joint count, and per joint index j the rows that have a joint
+    j with its (x, y, z) and state."""
+    ok, stamp, seq, pos = _stamp_seq(u8, start)
+    ok &= _byte(u8, pos) == 0x18  # uint32 body_id = 3
+    body, pos, ok_body = _varint(u8, pos + 1)
+    ok &= ok_body & (body < 2**32)
+    count = np.zeros(len(start), dtype=np.int64)
+    joints: _Joints = []
+    active = np.flatnonzero(ok & (pos < end))
+    while len(active):
+        p = pos[active]
+        rows = _rows(u8, p, _JOINT)
+        size = rows[:, 1].astype(np.int64)
+        with_state = (size == 29) & (rows[:, 29] == 0x20) & (rows[:, 30] < 0x80)
+        good = ((rows[:, _JOINT_TAG_AT] == _JOINT_TAGS).all(axis=1)
+                & (with_state | (size == 27)) & (p + 2 + size <= end[active]))
+        ok[active[~good]] = False
+        active, rows, with_state = active[good], rows[good], with_state[good]
+        pos[active] += 2 + size[good]
+        joints.append((active, _doubles(rows, 3, 3), np.where(with_state, rows[:, 30], 0)))
+        count[active] += 1
+        active = active[pos[active] < end[active]]
+    ok &= pos == end
+    return ok, stamp, seq, body.astype(np.uint32), count, joints
