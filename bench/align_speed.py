@@ -13,6 +13,10 @@ baseline a reader written on the reference library would start from.
 from __future__ import annotations
 
 import argparse
+import json
+import os
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -80,34 +84,56 @@ def reference_iteration_s(path: Path) -> tuple[float, int]:
     return time.perf_counter() - t0, n
 
 
+def measure(raw: Path, out: Path) -> dict[str, float | int]:
+    """Stage times of read + align + write in this (fresh) process."""
+    t0 = time.perf_counter()
+    rec = read_recording(raw)
+    t1 = time.perf_counter()
+    aligned = align(rec)
+    t2 = time.perf_counter()
+    write_aligned(out, aligned, rig=rec.rig, source_metadata=rec.metadata)
+    t3 = time.perf_counter()
+    return {"read_s": t1 - t0, "align_s": t2 - t1, "write_s": t3 - t2,
+            "messages": sum(rec.messages.values()), "cycles": len(aligned.segments)}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--minutes", type=float, default=60.0, help="recording length (default 60)")
     ap.add_argument("--keep", type=Path, default=None, help="keep the raw file here")
+    ap.add_argument("--measure", nargs=2, type=Path, metavar=("RAW", "OUT"),
+                    help=argparse.SUPPRESS)  # the child process of a run
     args = ap.parse_args()
+    if args.measure:
+        print(json.dumps(measure(*args.measure)))
+        return
     with tempfile.TemporaryDirectory(prefix="pbdlab-align-speed-") as tmp:
         raw = args.keep or Path(tmp) / "long.raw.mcap"
         t0 = time.perf_counter()
         span_s = write_long_recording(raw, args.minutes)
         print(f"wrote {raw.stat().st_size / 1e6:.0f} MB, {span_s / 60:.1f} min of rig data "
               f"in {time.perf_counter() - t0:.1f} s (setup, not measured)")
-        t_ref, n_msgs = reference_iteration_s(raw)
+        os.sync()  # the file's write-back must not be charged to the reader
+        # Fresh processes, as a user runs it: first the stages, then the command itself.
+        child = subprocess.run([sys.executable, "-m", "bench.align_speed", "--measure", str(raw),
+                                str(Path(tmp) / "a.mcap")], capture_output=True, text=True,
+                               check=True)
+        stages = json.loads(child.stdout.strip().splitlines()[-1])
         t0 = time.perf_counter()
-        rec = read_recording(raw)
-        t1 = time.perf_counter()
-        aligned = align(rec)
-        t2 = time.perf_counter()
-        write_aligned(Path(tmp) / "long.aligned.mcap", aligned, rig=rec.rig,
-                      source_metadata=rec.metadata)
-        t3 = time.perf_counter()
-    total = t3 - t0
-    print(f"messages: {n_msgs}; cycles found: {len(aligned.segments)}")
-    print(f"read  {t1 - t0:7.2f} s   ({(t1 - t0) / n_msgs * 1e6:.2f} µs/msg)")
-    print(f"align {t2 - t1:7.2f} s")
-    print(f"write {t3 - t2:7.2f} s")
+        subprocess.run([sys.executable, "-m", "services.cli", "align", str(raw), "--out",
+                        str(Path(tmp) / "b.mcap")], capture_output=True, check=True)
+        cli_s = time.perf_counter() - t0
+        t_ref, n_msgs = reference_iteration_s(raw)
+    total = stages["read_s"] + stages["align_s"] + stages["write_s"]
+    print(f"messages: {n_msgs}; cycles found: {stages['cycles']}")
+    print(f"read  {stages['read_s']:7.2f} s   ({stages['read_s'] / n_msgs * 1e6:.2f} µs/msg)")
+    print(f"align {stages['align_s']:7.2f} s")
+    print(f"write {stages['write_s']:7.2f} s")
     print(f"total {total:7.2f} s for {span_s:.0f} s of recording -> {span_s / total:.0f}x real "
           f"time (target >= {TARGET_X:.0f}x: {'PASS' if span_s / total >= TARGET_X else 'MISS'}"
           f"); one hour would take {3600 * total / span_s:.1f} s")
+    print(f"pbdlab align as a command (interpreter start-up included): {cli_s:.2f} s -> "
+          f"{span_s / cli_s:.0f}x real time")
     print(f"baseline: reference mcap reader just iterating the file: {t_ref:.2f} s "
           f"({span_s / t_ref:.0f}x real time); pbdlab read+align+write / that = "
           f"{total / t_ref:.2f}")

@@ -731,21 +731,41 @@ def lowpass(x: np.ndarray, valid: np.ndarray, cutoff_hz: float, order: int) -> n
     if each run were filtered alone; no value inside a hole is ever output.
     """
     sos = butter(order, cutoff_hz, fs=RATE_HZ, output="sos")
-    flat = np.array(x, dtype=np.float64, copy=True).reshape(len(x), -1)
-    ok = np.isfinite(flat) & np.asarray(valid, dtype=bool)[:, None]
-    n = len(flat)
+    n = len(x)
+    # Rows of a C-contiguous (columns, samples) array: scipy filters the last axis in place
+    # of copying through moveaxis.
+    cols = np.array(np.asarray(x, dtype=np.float64).reshape(n, -1).T, order="C")
+    ok = np.isfinite(cols) & np.asarray(valid, dtype=bool)[None, :]
     if n < 3 * (2 * order + 1) + 1:
-        return flat.reshape(x.shape)  # too short to filter
-    idx = np.arange(n)
-    good_cols = ok.any(axis=0)
-    for k in np.flatnonzero(good_cols & ~ok.all(axis=0)):
-        m = ok[:, k]
-        flat[~m, k] = np.interp(idx[~m], idx[m], flat[m, k])
-    cols = np.flatnonzero(good_cols)
-    if len(cols):
-        flat[:, cols] = sosfiltfilt(sos, flat[:, cols], axis=0)
-    flat[~ok] = np.nan
-    return flat.reshape(x.shape)
+        return cols.T.reshape(x.shape)  # too short to filter
+    usable = ok.any(axis=1)
+    # Columns with the same holes (all of a stream's, usually) are bridged together.
+    groups: dict[bytes, list[int]] = {}
+    for k in np.flatnonzero(usable & ~ok.all(axis=1)):
+        groups.setdefault(np.packbits(ok[k]).tobytes(), []).append(int(k))
+    for members in groups.values():
+        _bridge(cols, members, ok[members[0]])
+    if usable.all():
+        cols = sosfiltfilt(sos, cols, axis=-1)
+    elif usable.any():
+        cols[usable] = sosfiltfilt(sos, cols[usable], axis=-1)
+    cols[~ok] = np.nan
+    return np.ascontiguousarray(cols.T).reshape(x.shape)
+
+
+def _bridge(cols: np.ndarray, members: list[int], good: np.ndarray) -> None:
+    """Fill ``cols[members]`` where not ``good`` by linear interpolation between good samples."""
+    idx = np.arange(good.size)
+    g = np.flatnonzero(good)
+    bad = np.flatnonzero(~good)
+    right = np.searchsorted(g, bad)  # first good sample after each hole sample
+    lo = g[np.clip(right - 1, 0, len(g) - 1)]
+    hi = g[np.clip(right, 0, len(g) - 1)]
+    span = np.where(hi > lo, hi - lo, 1)
+    frac = np.clip((idx[bad] - lo) / span, 0.0, 1.0)
+    block = cols[members]
+    block[:, bad] = block[:, lo] + frac * (block[:, hi] - block[:, lo])
+    cols[members] = block
 
 
 def _gap_runs(grid: np.ndarray, valid: np.ndarray) -> list[tuple[float, float]]:

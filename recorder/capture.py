@@ -116,9 +116,12 @@ class Capture:
         def on_sample(sample: zenoh.Sample) -> None:
             queue.append((now(), sample))
 
-        self._sub = self.session.declare_subscriber(self.cfg.keys, on_sample)
+        # The status queryable first: a publisher that sees this subscriber match must also
+        # find the recorder when it asks what was filed, or it could leave before its STOP
+        # is in the file.
         self._status_q = self.session.declare_queryable(
             f"{RECORDER_KEY}/{self.session.info.zid()}", self._on_status_query)
+        self._sub = self.session.declare_subscriber(self.cfg.keys, on_sample)
         self._t0 = time.monotonic()
 
     def _on_status_query(self, query: zenoh.Query) -> None:

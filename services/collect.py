@@ -20,6 +20,7 @@ from services.sim.bottle import TRAINING_SETUPS, make_demonstration, parse_setup
 from services.transport import free_loopback_endpoint
 
 RECORDER_READY_TIMEOUT_S = 60.0
+RECORDER_EXIT_TIMEOUT_S = 60.0
 
 
 class CollectError(PbdlabError):
@@ -109,7 +110,12 @@ def collect_trial(cfg: CollectConfig, setup: str, trial: int) -> TrialResult:
         if rig.returncode != 0:
             raise CollectError(f"rig for {setup}_t{trial} failed: "
                                f"{rig_err.decode().strip().splitlines()[-1:]}")
-        _, rec_err = rec.communicate(timeout=60)
+        try:
+            _, rec_err = rec.communicate(timeout=RECORDER_EXIT_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            raise CollectError(f"recorder for {path} did not finish within "
+                               f"{RECORDER_EXIT_TIMEOUT_S:.0f} s of the rig's STOP; the file "
+                               f"holds what it received (pbdlab recover can close it)") from None
         if rec.returncode != 0:
             raise CollectError(f"recorder for {path} failed: "
                                f"{rec_err.decode().strip().splitlines()[-1:]}")

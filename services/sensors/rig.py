@@ -192,7 +192,7 @@ def run_rig(session: zenoh.Session, cfg: RigConfig,
         if cfg.wait_subscribers_s > 0 and not wait_matching([announcer.pub],
                                                             cfg.wait_subscribers_s):
             raise RigError(f"no subscriber on pbd/{rig}/session after {cfg.wait_subscribers_s} s")
-        baseline = received_counts(session)
+        baseline = _recorders(session, cfg.wait_subscribers_s > 0)
         plan = SessionPlan(rig, cfg.setup, cfg.trial, cfg.seed, cfg.speed,
                            time.time_ns() + int(cfg.lead_s * 1e9), cfg.operator)
         plan_box.append(plan)
@@ -233,6 +233,23 @@ def run_rig(session: zenoh.Session, cfg: RigConfig,
 
 
 TAP_MARKER_LEAD_S = 0.5
+RECORDER_DISCOVERY_S = 3.0
+
+
+def _recorders(session: zenoh.Session, expect_one: bool) -> dict[str, dict[str, int]]:
+    """What every recorder on the network has filed so far, by recorder id.
+
+    With ``expect_one`` (a subscriber is known to be there) the query is repeated for up to
+    ``RECORDER_DISCOVERY_S``: a recorder whose status queryable has not reached this session
+    yet would otherwise be skipped, and nothing would hold the rig until its STOP is filed.
+    """
+    deadline = time.monotonic() + (RECORDER_DISCOVERY_S if expect_one else 0.0)
+    while True:
+        found = received_counts(session)
+        if found or time.monotonic() >= deadline:
+            return found
+        time.sleep(0.05)
+
 
 
 def _tap_marker(announcer: _Announcer, plan: SessionPlan, first_tap_s: float) -> threading.Timer:
