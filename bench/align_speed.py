@@ -114,29 +114,37 @@ def main() -> None:
         print(f"wrote {raw.stat().st_size / 1e6:.0f} MB, {span_s / 60:.1f} min of rig data "
               f"in {time.perf_counter() - t0:.1f} s (setup, not measured)")
         os.sync()  # the file's write-back must not be charged to the reader
-        # Fresh processes, as a user runs it: first the stages, then the command itself.
-        child = subprocess.run([sys.executable, "-m", "bench.align_speed", "--measure", str(raw),
-                                str(Path(tmp) / "a.mcap")], capture_output=True, text=True,
-                               check=True)
-        stages = json.loads(child.stdout.strip().splitlines()[-1])
+        # Fresh processes, as a user runs it: the stages twice (the first read of a file just
+        # written is measurably slower than a re-read), then the command itself.
+        runs = [_measure_child(raw, Path(tmp) / "a.mcap") for _ in range(2)]
         t0 = time.perf_counter()
         subprocess.run([sys.executable, "-m", "services.cli", "align", str(raw), "--out",
                         str(Path(tmp) / "b.mcap")], capture_output=True, check=True)
         cli_s = time.perf_counter() - t0
         t_ref, n_msgs = reference_iteration_s(raw)
-    total = stages["read_s"] + stages["align_s"] + stages["write_s"]
-    print(f"messages: {n_msgs}; cycles found: {stages['cycles']}")
-    print(f"read  {stages['read_s']:7.2f} s   ({stages['read_s'] / n_msgs * 1e6:.2f} µs/msg)")
-    print(f"align {stages['align_s']:7.2f} s")
-    print(f"write {stages['write_s']:7.2f} s")
-    print(f"total {total:7.2f} s for {span_s:.0f} s of recording -> {span_s / total:.0f}x real "
-          f"time (target >= {TARGET_X:.0f}x: {'PASS' if span_s / total >= TARGET_X else 'MISS'}"
-          f"); one hour would take {3600 * total / span_s:.1f} s")
-    print(f"pbdlab align as a command (interpreter start-up included): {cli_s:.2f} s -> "
-          f"{span_s / cli_s:.0f}x real time")
+    print(f"messages: {n_msgs}; cycles found: {runs[0]['cycles']}")
+    print(f"{'':28} {'read s':>7} {'align s':>8} {'write s':>8} {'total s':>8} {'x real time':>12}")
+    for label, st in zip(("first pass after writing", "second pass (file cached)"), runs,
+                         strict=True):
+        total = st["read_s"] + st["align_s"] + st["write_s"]
+        print(f"{label:28} {st['read_s']:7.2f} {st['align_s']:8.2f} {st['write_s']:8.2f} "
+              f"{total:8.2f} {span_s / total:11.0f}x  "
+              f"({'PASS' if span_s / total >= TARGET_X else 'MISS'} vs >= {TARGET_X:.0f}x)")
+    print(f"read: {runs[0]['read_s'] / n_msgs * 1e6:.2f} / {runs[1]['read_s'] / n_msgs * 1e6:.2f} "
+          f"µs per message")
+    print(f"pbdlab align as a command (third pass, interpreter start-up included): {cli_s:.2f} s "
+          f"-> {span_s / cli_s:.0f}x real time")
+    best = min(st["read_s"] + st["align_s"] + st["write_s"] for st in runs)
     print(f"baseline: reference mcap reader just iterating the file: {t_ref:.2f} s "
           f"({span_s / t_ref:.0f}x real time); pbdlab read+align+write / that = "
-          f"{total / t_ref:.2f}")
+          f"{best / t_ref:.2f}")
+
+
+def _measure_child(raw: Path, out: Path) -> dict[str, float]:
+    child = subprocess.run([sys.executable, "-m", "bench.align_speed", "--measure", str(raw),
+                            str(out)], capture_output=True, text=True, check=True)
+    result: dict[str, float] = json.loads(child.stdout.strip().splitlines()[-1])
+    return result
 
 
 if __name__ == "__main__":

@@ -19,6 +19,7 @@ says where and why.
 from __future__ import annotations
 
 import struct
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from enum import IntEnum
 
@@ -192,15 +193,43 @@ class _Scanner:
         self._records = 0
         self._complete = False
         self._tear: Tear | None = None
+        self._decompressed: dict[int, Future[bytes]] = {}
 
     def run(self) -> McapScan:
-        try:
-            self._top_level()
-        except _Corrupt as exc:
-            if not self._records:
-                raise McapScanError(str(exc)) from exc
+        # Chunks decompress in a worker thread (zstd releases the GIL) while this one parses
+        # the chunks before them: decompression was a third of reading an hour of rig data.
+        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="mcap-zstd") as pool:
+            self._decompressed = self._decompress_ahead(pool)
+            try:
+                self._top_level()
+            except _Corrupt as exc:
+                if not self._records:
+                    raise McapScanError(str(exc)) from exc
+            finally:
+                for fut in self._decompressed.values():
+                    fut.cancel()
         self._close_run()
         return self._result()
+
+    def _decompress_ahead(self, pool: ThreadPoolExecutor) -> dict[int, Future[bytes]]:
+        """Start decompressing every chunk the file holds whole, by chunk body offset."""
+        data, size, pos = self._data, len(self._data), len(MAGIC)
+        out: dict[int, Future[bytes]] = {}
+        unpack = _RECORD.unpack_from
+        while pos + _RECORD.size <= size:
+            op, length = unpack(data, pos)
+            end = pos + _RECORD.size + length
+            if end > size or op == Opcode.FOOTER:
+                break
+            if op == Opcode.CHUNK:
+                try:
+                    compression, at, n, raw_size = _chunk_payload(data, pos + _RECORD.size, end)
+                except (_Corrupt, struct.error, ValueError):
+                    break  # the main pass finds and reports it
+                out[pos + _RECORD.size] = pool.submit(
+                    _decompress, compression, memoryview(data)[at : at + n], raw_size)
+            pos = end
+        return out
 
     # -- records in the data section ------------------------------------------------------
 
@@ -320,13 +349,12 @@ class _Scanner:
         ``index`` holds the (body, end) of the chunk's message index records, if any.
         """
         data = self._data
-        _start, _end, size, _crc = _CHUNK_HEAD.unpack_from(data, body)
-        compression, pos = _string(data, body + _CHUNK_HEAD.size, end)
-        (n,) = _U64.unpack_from(data, pos)
-        pos += _U64.size
-        if pos + n > end:
-            raise _Corrupt(f"chunk data of {n} bytes runs past its record")
-        buf = _decompress(compression, memoryview(data)[pos : pos + n], size)
+        ahead = self._decompressed.pop(body, None)
+        if ahead is not None:
+            buf = ahead.result()  # raises what decompressing raised
+        else:
+            compression, pos, n, size = _chunk_payload(data, body, end)
+            buf = _decompress(compression, memoryview(data)[pos : pos + n], size)
         others: list[tuple[int, int, int, int]] = []
         positions = _indexed(data, index)
         heads = None if positions is None else _heads(buf, positions)
@@ -446,6 +474,17 @@ def _walk(buf: bytes) -> tuple[np.ndarray, list[tuple[int, int, int, int]]]:
     if pos != size:
         raise _Corrupt(f"a record runs {pos - size} bytes past the end of its chunk")
     return np.asarray(positions, dtype=np.int64), others
+
+
+def _chunk_payload(data: bytes, body: int, end: int) -> tuple[str, int, int, int]:
+    """A chunk record's compression, data offset, data length and uncompressed size."""
+    _start, _end, size, _crc = _CHUNK_HEAD.unpack_from(data, body)
+    compression, pos = _string(data, body + _CHUNK_HEAD.size, end)
+    (n,) = _U64.unpack_from(data, pos)
+    pos += _U64.size
+    if pos + n > end:
+        raise _Corrupt(f"chunk data of {n} bytes runs past its record")
+    return compression, pos, n, size
 
 
 def _decompress(compression: str, data: memoryview, size: int) -> bytes:
