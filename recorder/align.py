@@ -65,7 +65,8 @@ class AlignParams:
     ``max_gap_samples``: a gap longer than this many source periods stays a gap.
     ``search_s``: taps are looked for in the first and last ``search_s`` of each channel.
     ``contact_kpa``: a patch whose pressure reaches this is in the grasp.
-    ``grip_on_n``/``grip_off_n``: contact hysteresis on the total grip force.
+    ``grip_on_n``/``grip_off_n``: contact hysteresis on the total grip force above its idle
+    level.
     ``min_cycle_s``/``merge_s``: shortest cycle kept; contact breaks shorter than this merge.
     ``bottle_axis``: the bottle axis in the mocap world frame (the F/T frame is aligned to it).
     ``refine_skeleton``: register the skeleton's hand path to the mocap hand after the taps.
@@ -801,18 +802,32 @@ def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def contact_intervals(t_s: np.ndarray, grip_n: np.ndarray, params: AlignParams,
                       lo_s: float, hi_s: float) -> list[tuple[float, float]]:
-    """Intervals in [lo_s, hi_s] where grip force holds (hysteresis), merged and pruned."""
+    """Intervals in [lo_s, hi_s] where grip force holds, merged and pruned.
+
+    Hysteresis: a contact needs the force to reach ``grip_on_n``; it runs from the first
+    sample at or above ``grip_off_n`` before that to the first sample below it after.
+
+    Thresholds count from the idle level (the 10th percentile in the window, the hand being
+    off the cap between cycles): a glove's noise clipped at zero reads as a small positive
+    force on every patch, and summed over the sixteen patches of a four-finger grasp it
+    sits above an absolute off threshold.
+    """
     inside = (t_s >= lo_s) & (t_s <= hi_s) & np.isfinite(grip_n)
-    g = np.where(inside, grip_n, 0.0)
+    idle = float(np.percentile(grip_n[inside], 10)) if inside.any() else 0.0
+    g = np.where(inside, grip_n - idle, 0.0)
     state = False
     runs: list[list[float]] = []
     on, off = params.grip_on_n, params.grip_off_n
     # Hysteresis is sequential by nature; the loop runs only over threshold crossings.
     crossings = np.flatnonzero((g[1:] >= on) != (g[:-1] >= on)) + 1
     crossings = np.union1d(crossings, np.flatnonzero((g[1:] < off) != (g[:-1] < off)) + 1)
+    below = np.flatnonzero(g < off)
     for k in crossings:
         if not state and g[k] >= on:
-            runs.append([float(t_s[k]), float(t_s[k])])
+            # Contact starts where the force left the idle band, not where it crossed ``on``.
+            j = np.searchsorted(below, k) - 1
+            start = int(below[j]) + 1 if j >= 0 else int(k)
+            runs.append([float(t_s[start]), float(t_s[k])])
             state = True
         elif state and g[k] < off:
             runs[-1][1] = float(t_s[k])

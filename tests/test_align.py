@@ -166,8 +166,8 @@ def test_cycles_match_the_simulated_contacts(sim_aligned) -> None:
     assert [s.label for s in aligned.segments] == [c.label for c in demo.cycles]
     assert [s.phase for s in aligned.segments] == ["I"] + ["II"] * (len(demo.cycles) - 1)
     for seg, cyc in zip(aligned.segments, demo.cycles, strict=True):
-        assert seg.start_s == pytest.approx(cyc.contact_start_s - t3, abs=0.06)
-        assert seg.end_s == pytest.approx(cyc.contact_end_s - t3, abs=0.06)
+        assert seg.start_s == pytest.approx(cyc.contact_start_s - t3, abs=0.04)
+        assert seg.end_s == pytest.approx(cyc.contact_end_s - t3, abs=0.04)
     # the resampled cap rotation is one smooth path through every half turn
     q = aligned.streams["cap_rotation"][aligned.valid["cap_rotation"]]
     assert np.min(np.sum(q[1:] * q[:-1], axis=1)) > 0.9
@@ -180,6 +180,17 @@ def test_cycles_match_the_simulated_contacts(sim_aligned) -> None:
     assert np.max(np.abs(aligned.derived["torque_nm"][ok] - torque)) < 0.1
     assert aligned.derived["grip_force_n"][ok].max() == pytest.approx(
         max(c.peak_grip_n for c in demo.cycles), rel=0.1)
+
+
+def test_cycles_of_a_four_finger_grasp_end_with_the_contact() -> None:
+    # sixteen patches of clipped glove noise sum to a standing force above the off threshold
+    demo = make_demonstration("b3c4", 2, 0)
+    aligned = align(simulated_recording("b3c4", 2, 0))
+    t3 = demo.tap_times_s[2]
+    assert [s.label for s in aligned.segments] == [c.label for c in demo.cycles]
+    for seg, cyc in zip(aligned.segments, demo.cycles, strict=True):
+        assert seg.start_s == pytest.approx(cyc.contact_start_s - t3, abs=0.04)
+        assert seg.end_s == pytest.approx(cyc.contact_end_s - t3, abs=0.04)
 
 
 # --- bad input ------------------------------------------------------------------------------
