@@ -169,6 +169,8 @@ class TrialResult:
     drift_err_ppm: dict[str, float] = field(default_factory=dict)
     baseline_err_s: dict[str, float] = field(default_factory=dict)
     sigma_s: dict[str, float] = field(default_factory=dict)
+    labels_ok: bool | None = None
+    cut_err_s: list[tuple[float, float]] = field(default_factory=list)  # (start, end) per cycle
     methods: dict[str, str] = field(default_factory=dict)
     clocks: dict[str, dict[str, Any]] = field(default_factory=dict)
 
@@ -181,9 +183,15 @@ def _duration_s(rec: RecordingArrays) -> float:
     return float(int(s.max()) - int(s.min())) * 1e-9
 
 
-def _score(res: TrialResult, aligned: Aligned, truth: Truth) -> None:
+def _score(res: TrialResult, aligned: Aligned, truth: Truth,
+           cycles: list[dict[str, Any]]) -> None:
     ref = aligned.reference
     res.reference = ref
+    # Cycles: labels, and where each was cut against the simulated contact (common clock).
+    t3 = float(truth.tap_times_s[2])
+    res.labels_ok = [s.label for s in aligned.segments] == [c["label"] for c in cycles]
+    res.cut_err_s = [(s.start_s - (c["contact_start_s"] - t3), s.end_s - (c["contact_end_s"] - t3))
+                     for s, c in zip(aligned.segments, cycles, strict=False)]
     for name, clock in aligned.clocks.items():
         res.methods[name] = clock.method
         res.sigma_s[name] = clock.offset_sigma_s
@@ -219,7 +227,7 @@ def evaluate(name: str, rec: RecordingArrays, read_s: float | None = None,
         align(rec)
         res.align_s = min(res.align_s, time.perf_counter() - t0)
     if aligned is not None:
-        _score(res, aligned, truth)
+        _score(res, aligned, truth, json.loads(rec.metadata["sim_ground_truth"]["cycles"]))
     ref = res.reference or "ft"
     for ch, off in baseline_offsets(rec, ref).items():
         res.baseline_err_s[ch] = off - truth.offset_s(ch, ref)
@@ -303,6 +311,15 @@ def summarise(results: list[TrialResult]) -> dict[str, Any]:
                 sig := [r.sigma_s[ch] for r in results if ch in r.sigma_s]) else None,
         }
     ok = [r for r in results if r.error is None]
+    cuts = np.array([e for r in ok for e in r.cut_err_s]).reshape(-1, 2) * 1e3
+    per["cycles"] = {
+        "trials_with_truth_labels": sum(bool(r.labels_ok) for r in ok),
+        "cycles": len(cuts),
+        "start_err_ms_median": float(np.median(cuts[:, 0])) if len(cuts) else None,
+        "start_err_ms_max_abs": float(np.abs(cuts[:, 0]).max()) if len(cuts) else None,
+        "end_err_ms_median": float(np.median(cuts[:, 1])) if len(cuts) else None,
+        "end_err_ms_max_abs": float(np.abs(cuts[:, 1]).max()) if len(cuts) else None,
+    }
     return {"trials": len(results), "failed": len(results) - len(ok),
             "failures": {r.name: r.error for r in results if r.error is not None},
             "channels": per, "speed": speed(results)}
@@ -338,6 +355,15 @@ def print_summary(title: str, summary: dict[str, Any]) -> None:
           f"{'zero err ms med/max':>19} {'':6}| {'baseline xcorr ms':>17} | drift err ppm"
           f" | fit σ ms")
     for ch, s in summary["channels"].items():
+        if ch == "cycles":
+            if s["cycles"]:
+                print(f"cycles: labels and count as simulated in {s['trials_with_truth_labels']}"
+                      f"/{summary['trials'] - summary['failed']} trials; cut vs simulated "
+                      f"contact over {s['cycles']} cycles: start {s['start_err_ms_median']:+.1f}"
+                      f" ms median, {s['start_err_ms_max_abs']:.1f} ms worst; end "
+                      f"{s['end_err_ms_median']:+.1f} ms median, {s['end_err_ms_max_abs']:.1f} "
+                      f"ms worst")
+            continue
         d = s["drift_ppm"]
         drift = f"{d['median']:6.2f} / {d['max']:6.2f}" if d["n"] else "   —"
         sig = s["fit_sigma_ms_median"]
