@@ -378,13 +378,13 @@ def test_zero_valued_fields_take_protobufs_defaults(tmp_path: Path) -> None:
 
 def test_usual_payloads_take_the_vectorised_path(sim_file: Path) -> None:
     """Protobuf is needed only where proto3 left a zero out: here, each stream's seq 0."""
-    from recorder import reading
+    from recorder import pbwire, reading
 
     scan = reading._scan(sim_file)
     u8 = np.frombuffer(scan.data, dtype=np.uint8)
-    fast = {"ft/wrench": reading._wrench_fast, "mocap/cap": reading._poses_fast,
-            "mocap/hand": reading._poses_fast, "tactile/glove": reading._tactile_fast,
-            "kinect/skeleton": reading._skeleton_fast}
+    fast = {"ft/wrench": pbwire.wrench_fast, "mocap/cap": pbwire.poses_fast,
+            "mocap/hand": pbwire.poses_fast, "tactile/glove": pbwire.tactile_fast,
+            "kinect/skeleton": pbwire.skeleton_fast}
     for st in reading._streams(scan):
         key = st.channel.topic.removeprefix(f"pbd/{RIG}/")
         if key in fast:
