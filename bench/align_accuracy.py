@@ -312,6 +312,10 @@ def summarise(results: list[TrialResult]) -> dict[str, Any]:
         }
     ok = [r for r in results if r.error is None]
     cuts = np.array([e for r in ok for e in r.cut_err_s]).reshape(-1, 2) * 1e3
+    taps_only = [r.clocks["kinect"]["tap_offset_s"] - r.clocks["kinect"]["true_offset_s"]
+                 for r in ok if "kinect" in r.clocks
+                 and r.clocks["kinect"]["tap_offset_s"] is not None]
+    per["kinect_taps_only"] = _stats_ms(taps_only)
     per["cycles"] = {
         "trials_with_truth_labels": sum(bool(r.labels_ok) for r in ok),
         "cycles": len(cuts),
@@ -355,6 +359,11 @@ def print_summary(title: str, summary: dict[str, Any]) -> None:
           f"{'zero err ms med/max':>19} {'':6}| {'baseline xcorr ms':>17} | drift err ppm"
           f" | fit σ ms")
     for ch, s in summary["channels"].items():
+        if ch == "kinect_taps_only":
+            if s["n"]:
+                print(f"kinect from its taps alone (before the hand-path fit): offset err ms "
+                      f"{_fmt(s)}")
+            continue
         if ch == "cycles":
             if s["cycles"]:
                 print(f"cycles: labels and count as simulated in {s['trials_with_truth_labels']}"

@@ -29,6 +29,7 @@ from __future__ import annotations
 import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -252,8 +253,9 @@ class _Signal:
     origin_ns: int
     x: np.ndarray
 
-    @property
+    @cached_property
     def t_s(self) -> np.ndarray:
+        """Device clock since the first sample, s."""
         return (self.stamp_ns - self.origin_ns).astype(np.float64) * 1e-9
 
 
@@ -979,7 +981,7 @@ def _derived(rec: RecordingArrays, streams: dict[str, np.ndarray], valid: dict[s
     pressure = streams["tactile_kpa"]
     window = (grid >= lo_s) & (grid <= hi_s) & valid["tactile_kpa"]
     if window.any():
-        peak = np.nanpercentile(pressure[window], 99, axis=0)
+        peak = np.percentile(pressure[window], 99, axis=0)  # no NaN where valid
     else:
         peak = np.zeros(pressure.shape[1])
     in_contact = peak >= params.contact_kpa
