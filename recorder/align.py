@@ -20,6 +20,9 @@ Steps, each a function of arrays:
 6. **Segmentation**: turning cycles where the grip force says the hand holds the cap, labelled
    ``<setup>_<k>``; phase I is cycle 1, phase II the rest.
 
+Steps 3–4 live in :mod:`recorder.resample`, the hand-path registration of step 2 in
+:mod:`recorder.registration`, the pulse fits of step 1 in :mod:`recorder.taps`.
+
 Units: s, N, N·m, m, rad, kPa. Device stamps stay int64 ns until they are put on the common
 clock, so float precision never limits the offset.
 """
@@ -33,10 +36,20 @@ from functools import cached_property
 from typing import Any
 
 import numpy as np
-from scipy.signal import butter, sosfiltfilt
 
+from recorder import registration
 from recorder.errors import PbdlabError
 from recorder.reading import RecordingArrays
+from recorder.resample import (
+    RATE_HZ,
+    cap_angle,
+    gap_runs,
+    grid_over,
+    lowpass,
+    resample_linear,
+    resample_rotation,
+    sign_continuity,
+)
 from recorder.taps import Pulse, PulseSpec, find_triples, fit_pulse, pulse_candidates
 
 __all__ = [
@@ -48,7 +61,6 @@ __all__ = [
     "align",
 ]
 
-RATE_HZ = 100.0
 REQUIRED = ("ft", "mocap", "tactile")
 CHANNELS = ("ft", "mocap", "tactile", "kinect")
 _ARM_JOINTS = ("hand_right", "wrist_right")
@@ -549,7 +561,7 @@ def _skeleton_clock(rec: RecordingArrays, sig: _Signal, clocks: dict[str, Channe
     if keep.sum() < 30:
         raise AlignmentError(f"{where}: channel kinect tracks the hand in only {keep.sum()} "
                              "frames")
-    zero = _coarse_lag(tm, pm, tk[keep], pk[keep])  # device time at common t = 0, s
+    zero = registration.coarse_lag(tm, pm, tk[keep], pk[keep])  # device time at common t = 0, s
     spec = PULSE_SPECS["kinect"]
     pulses, common = [], []
     for t_ref in ref.pulses_s:
@@ -569,7 +581,8 @@ def _skeleton_clock(rec: RecordingArrays, sig: _Signal, clocks: dict[str, Channe
     zero_s, rate, method = tap_zero, 1.0, "taps"
     sigma_s = float(1.0 / np.sqrt(np.sum(w)))
     if params.refine_skeleton:
-        fit = _register(tk[keep] - tap_zero, pk[keep], tm, pm, params.skeleton_drift_prior_ppm)
+        fit = registration.register(tk[keep] - tap_zero, pk[keep], tm, pm,
+                                    params.skeleton_drift_prior_ppm)
         if fit is not None:
             shift, gain, sigma_s = fit  # common t = (device t − tap_zero)·(1 + gain) + shift
             zero_s, rate, method = tap_zero - shift / (1.0 + gain), 1.0 / (1.0 + gain), \
@@ -586,217 +599,6 @@ def _skeleton_clock(rec: RecordingArrays, sig: _Signal, clocks: dict[str, Channe
         tap_offset_s=(sig.origin_ns + int(round(tap_zero * 1e9)) - ref.zero_ns) * 1e-9,
         offset_sigma_s=float(np.hypot(sigma_s, clocks["mocap"].offset_sigma_s)),
     )
-
-
-def _coarse_lag(tm: np.ndarray, pm: np.ndarray, tk: np.ndarray, pk: np.ndarray) -> float:
-    """Device time (s) of common t = 0 from the hands' distance-from-mean signals (FFT xcorr)."""
-    dt = 0.01
-    dm = np.linalg.norm(pm - pm.mean(axis=0), axis=1)
-    dk = np.linalg.norm(pk - pk.mean(axis=0), axis=1)
-    gm = np.arange(tm[0], tm[-1], dt)
-    gk = np.arange(tk[0], tk[-1], dt)
-    a = np.interp(gm, tm, dm)
-    b = np.interp(gk, tk, dk)
-    a, b = a - a.mean(), b - b.mean()
-    n = int(2 ** np.ceil(np.log2(len(a) + len(b))))
-    xc = np.fft.irfft(np.fft.rfft(b, n) * np.conj(np.fft.rfft(a, n)), n)
-    lag = int(np.argmax(xc))
-    if lag > n // 2:
-        lag -= n
-    # b[i + lag] ≈ a[i]: device time gk[0] + (i + lag)·dt matches common gm[0] + i·dt.
-    return float(gk[0] + lag * dt - gm[0])
-
-
-def _register(tk: np.ndarray, pk: np.ndarray, tm: np.ndarray, pm: np.ndarray,
-              drift_prior_ppm: float) -> tuple[float, float, float] | None:
-    """Time map ``tk → tk·(1 + rate) + shift`` that best matches the hand path ``pk`` to ``pm``.
-
-    Gauss-Newton on the residual after the best rigid camera→world fit (Kabsch) at each step.
-    The relative rate is weakly determined by one trial of noisy 30 Hz data, so it carries a
-    zero-mean Gaussian prior of ``drift_prior_ppm`` (σ; 0 fixes it): a MAP estimate, which
-    removes the bias a free-running clock puts on a shift fitted over the whole path.
-    Returns (shift s, rate, 1-σ of the shift s) or None when the path does not constrain them.
-    """
-    vm = np.gradient(pm, tm, axis=0)
-    x = np.zeros(2)  # shift s, rate (dimensionless)
-    for _ in range(12):
-        tt = tk * (1.0 + x[1]) + x[0]
-        sel = (tt > tm[0]) & (tt < tm[-1])
-        if sel.sum() < 30:
-            return None
-        target = _interp_rows(tt[sel], tm, pm)
-        vel = _interp_rows(tt[sel], tm, vm)
-        rot, trans = _kabsch(pk[sel], target)
-        r = pk[sel] @ rot.T + trans - target
-        norm = np.linalg.norm(r, axis=1)
-        inlier = norm < 3.0 * 1.4826 * float(np.median(norm))  # glitches out
-        v, rr = vel[inlier], r[inlier]
-        jac = np.stack([v.ravel(), (v * tk[sel][inlier, None]).ravel()], axis=1)
-        noise_var = float(np.mean(rr**2)) or 1e-12
-        normal = jac.T @ jac / noise_var
-        rhs = jac.T @ rr.ravel() / noise_var
-        if drift_prior_ppm > 0:
-            normal[1, 1] += 1.0 / (drift_prior_ppm * 1e-6) ** 2
-            rhs[1] -= x[1] / (drift_prior_ppm * 1e-6) ** 2
-        else:
-            normal[1, 1], rhs[1], normal[0, 1], normal[1, 0] = 1.0, 0.0, 0.0, 0.0
-        try:
-            step = np.linalg.solve(normal, rhs)
-        except np.linalg.LinAlgError:
-            return None
-        step[0] = float(np.clip(step[0], -0.02, 0.02))
-        x += step
-        if abs(step[0]) < 1e-6 and abs(step[1]) < 1e-7:
-            break
-    if abs(x[0]) >= 0.1:
-        return None
-    return float(x[0]), float(x[1]), float(np.sqrt(np.linalg.inv(normal)[0, 0]))
-
-
-def _interp_rows(t: np.ndarray, tp: np.ndarray, fp: np.ndarray) -> np.ndarray:
-    return np.stack([np.interp(t, tp, fp[:, k]) for k in range(fp.shape[1])], axis=1)
-
-
-def _kabsch(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Rotation and translation minimising Σ|R a + p − b|²."""
-    ma, mb = a.mean(axis=0), b.mean(axis=0)
-    u, _, vt = np.linalg.svd((a - ma).T @ (b - mb))
-    d = np.eye(3)
-    d[2, 2] = np.sign(np.linalg.det(vt.T @ u.T))
-    rot = vt.T @ d @ u.T
-    return rot, mb - rot @ ma
-
-
-# --- resampling and filtering ---------------------------------------------------------------
-
-
-def _grid(spans: list[tuple[float, float]]) -> np.ndarray:
-    lo = min(s for s, _ in spans)
-    hi = max(e for _, e in spans)
-    k0, k1 = int(np.ceil(lo * RATE_HZ)), int(np.floor(hi * RATE_HZ))
-    return np.arange(k0, k1 + 1) / RATE_HZ
-
-
-def _bracket(t_src: np.ndarray, grid: np.ndarray, max_gap_samples: float
-             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Left index, fraction and validity of each grid point between source samples."""
-    period = float(np.median(np.diff(t_src))) if len(t_src) > 1 else np.inf
-    i = np.clip(np.searchsorted(t_src, grid, side="right") - 1, 0, len(t_src) - 2)
-    span = t_src[i + 1] - t_src[i]
-    frac = np.where(span > 0, (grid - t_src[i]) / np.where(span > 0, span, 1.0), 0.0)
-    on_sample = (np.abs(grid - t_src[i]) < 1e-6) | (np.abs(grid - t_src[i + 1]) < 1e-6)
-    valid = (grid >= t_src[0]) & (grid <= t_src[-1]) & (
-        (span <= max_gap_samples * period) | on_sample)
-    return i, np.clip(frac, 0.0, 1.0), valid
-
-
-def resample_linear(t_src: np.ndarray, values: np.ndarray, grid: np.ndarray,
-                    max_gap_samples: float) -> tuple[np.ndarray, np.ndarray]:
-    """Linear interpolation of (n, ...) ``values`` at ``grid``; NaN (and False) in gaps."""
-    i, frac, valid = _bracket(t_src, grid, max_gap_samples)
-    shape = (-1,) + (1,) * (values.ndim - 1)
-    out = values[i] + frac.reshape(shape) * (values[i + 1] - values[i])
-    out = np.asarray(out, dtype=np.float64)
-    out[~valid] = np.nan
-    return out, valid
-
-
-def slerp(q0: np.ndarray, q1: np.ndarray, frac: np.ndarray) -> np.ndarray:
-    """Spherical interpolation between unit quaternions (n, 4) xyzw, the short way round."""
-    dot = np.sum(q0 * q1, axis=1)
-    q1 = np.where(dot[:, None] < 0, -q1, q1)
-    dot = np.abs(dot)
-    theta = np.arccos(np.clip(dot, -1.0, 1.0))
-    small = theta < 1e-6
-    sin = np.where(small, 1.0, np.sin(theta))
-    w0 = np.where(small, 1.0 - frac, np.sin((1.0 - frac) * theta) / sin)
-    w1 = np.where(small, frac, np.sin(frac * theta) / sin)
-    out = w0[:, None] * q0 + w1[:, None] * q1
-    return out / np.linalg.norm(out, axis=1, keepdims=True)
-
-
-def resample_rotation(t_src: np.ndarray, q: np.ndarray, grid: np.ndarray,
-                      max_gap_samples: float) -> tuple[np.ndarray, np.ndarray]:
-    """Slerp of unit quaternions (n, 4) xyzw at ``grid``; NaN in gaps."""
-    i, frac, valid = _bracket(t_src, grid, max_gap_samples)
-    out = slerp(q[i], q[i + 1], frac)
-    out[~valid] = np.nan
-    return out, valid
-
-
-def lowpass(x: np.ndarray, valid: np.ndarray, cutoff_hz: float, order: int) -> np.ndarray:
-    """Zero-phase Butterworth low-pass along axis 0; invalid or NaN samples stay NaN.
-
-    Each column's holes are bridged linearly for the filter only, then put back as NaN: one
-    ``sosfiltfilt`` call over the whole array instead of one per run between gaps (measured
-    6× faster on an hour with mocap dropouts). Samples next to a hole see the bridge through
-    the filter's few-sample impulse response, as they would see sosfiltfilt's own edge padding
-    if each run were filtered alone; no value inside a hole is ever output.
-    """
-    sos = butter(order, cutoff_hz, fs=RATE_HZ, output="sos")
-    n = len(x)
-    # Rows of a C-contiguous (columns, samples) array: scipy filters the last axis in place
-    # of copying through moveaxis.
-    cols = np.array(np.asarray(x, dtype=np.float64).reshape(n, -1).T, order="C")
-    ok = np.isfinite(cols) & np.asarray(valid, dtype=bool)[None, :]
-    if n < 3 * (2 * order + 1) + 1:
-        return cols.T.reshape(x.shape)  # too short to filter
-    usable = ok.any(axis=1)
-    # Columns with the same holes (all of a stream's, usually) are bridged together.
-    groups: dict[bytes, list[int]] = {}
-    for k in np.flatnonzero(usable & ~ok.all(axis=1)):
-        groups.setdefault(np.packbits(ok[k]).tobytes(), []).append(int(k))
-    for members in groups.values():
-        _bridge(cols, members, ok[members[0]])
-    if usable.all():
-        cols = sosfiltfilt(sos, cols, axis=-1)
-    elif usable.any():
-        cols[usable] = sosfiltfilt(sos, cols[usable], axis=-1)
-    cols[~ok] = np.nan
-    return np.ascontiguousarray(cols.T).reshape(x.shape)
-
-
-def _bridge(cols: np.ndarray, members: list[int], good: np.ndarray) -> None:
-    """Fill ``cols[members]`` where not ``good`` by linear interpolation between good samples."""
-    idx = np.arange(good.size)
-    g = np.flatnonzero(good)
-    bad = np.flatnonzero(~good)
-    right = np.searchsorted(g, bad)  # first good sample after each hole sample
-    lo = g[np.clip(right - 1, 0, len(g) - 1)]
-    hi = g[np.clip(right, 0, len(g) - 1)]
-    span = np.where(hi > lo, hi - lo, 1)
-    frac = np.clip((idx[bad] - lo) / span, 0.0, 1.0)
-    block = cols[members]
-    block[:, bad] = block[:, lo] + frac * (block[:, hi] - block[:, lo])
-    cols[members] = block
-
-
-def _gap_runs(grid: np.ndarray, valid: np.ndarray) -> list[tuple[float, float]]:
-    edges = np.flatnonzero(np.diff(np.concatenate([[1], valid.astype(np.int8), [1]])))
-    return [(float(grid[a]), float(grid[b - 1])) for a, b in zip(edges[::2], edges[1::2],
-                                                                 strict=True)]
-
-
-# --- derived signals ------------------------------------------------------------------------
-
-
-def cap_angle(q: np.ndarray, axis: np.ndarray) -> np.ndarray:
-    """Accumulated rotation about ``axis`` since the first sample, rad (unwrapped twist)."""
-    q0_conj = q[0] * np.array([-1.0, -1.0, -1.0, 1.0])
-    rel = _quat_mul(np.broadcast_to(q0_conj, q.shape), q)
-    twist = 2.0 * np.arctan2(rel[:, :3] @ axis, rel[:, 3])
-    return np.unwrap(twist, period=2.0 * np.pi)
-
-
-def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    ax, ay, az, aw = a.T
-    bx, by, bz, bw = b.T
-    return np.stack([
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-        aw * bw - ax * bx - ay * by - az * bz,
-    ], axis=1)
 
 
 # --- segmentation ---------------------------------------------------------------------------
@@ -864,7 +666,7 @@ def align(rec: RecordingArrays, params: AlignParams | None = None) -> Aligned:
         notes.append(f"no end taps matched in {', '.join(missing_end)}: offset only")
 
     streams, valid, t_src = _resample(rec, clocks, params)
-    grid = streams.pop("_grid")
+    grid = streams.pop("grid_over")
     axis = np.asarray(params.bottle_axis, dtype=np.float64)
     axis = axis / np.linalg.norm(axis)
     end_taps = taps[ref].end
@@ -892,7 +694,7 @@ def align(rec: RecordingArrays, params: AlignParams | None = None) -> Aligned:
         streams=streams,
         derived=derived,
         valid=valid,
-        gaps={k: _gap_runs(grid, v) for k, v in valid.items()},
+        gaps={k: gap_runs(grid, v) for k, v in valid.items()},
         clocks=clocks,
         reference=ref,
         segments=segments,
@@ -930,15 +732,15 @@ def _resample(rec: RecordingArrays, clocks: dict[str, ChannelClock], params: Ali
         order = np.argsort(t, kind="stable")
         t_src[name] = t[order]
         sources[name] = (channel, stamp, values[order], sources[name][3])
-    grid = _grid([(float(t[0]), float(t[-1])) for t in t_src.values()])
-    streams: dict[str, np.ndarray] = {"_grid": grid}
+    grid = grid_over([(float(t[0]), float(t[-1])) for t in t_src.values()])
+    streams: dict[str, np.ndarray] = {"grid_over": grid}
     valid: dict[str, np.ndarray] = {}
     def one(name: str) -> tuple[np.ndarray, np.ndarray]:
         _, _, values, kind = sources[name]
         t = t_src[name]
         if kind == "slerp":
             out, ok = resample_rotation(t, values, grid, params.max_gap_samples)
-            out[ok] *= _sign_continuity(out[ok])[:, None]  # filter one smooth path
+            out[ok] *= sign_continuity(out[ok])[:, None]  # filter one smooth path
             out = lowpass(out, ok, params.cutoff_hz, params.filter_order)
             out /= np.linalg.norm(out, axis=1, keepdims=True)
         else:
@@ -954,15 +756,6 @@ def _resample(rec: RecordingArrays, clocks: dict[str, ChannelClock], params: Ali
         streams[name] = out
         valid[name] = ok
     return streams, valid, t_src
-
-
-def _sign_continuity(q: np.ndarray) -> np.ndarray:
-    """±1 per quaternion (n, 4) so that consecutive ones lie on the same hemisphere."""
-    if len(q) < 2:
-        return np.ones(len(q))
-    step = np.sign(np.sum(q[1:] * q[:-1], axis=1))
-    step[step == 0] = 1.0
-    return np.concatenate([[1.0], np.cumprod(step)])
 
 
 def _derived(rec: RecordingArrays, streams: dict[str, np.ndarray], valid: dict[str, np.ndarray],

@@ -10,18 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from recorder.align import (
-    AlignmentError,
-    AlignParams,
-    align,
-    cap_angle,
-    lowpass,
-    resample_linear,
-    resample_rotation,
-    slerp,
-)
+from recorder.align import AlignmentError, AlignParams, align
 from recorder.aligned_io import read_aligned, write_aligned
 from recorder.reading import read_recording
+from recorder.resample import cap_angle, lowpass, resample_linear, resample_rotation, slerp
 from recorder.taps import PulseSpec, fit_pulse, raised_cosine
 from services.sim.bottle import make_demonstration
 from services.sim.devices import DEVICE_SPECS, DeviceClock, device_clock
