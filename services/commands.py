@@ -128,11 +128,15 @@ def cmd_align(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise PbdlabError(str(exc)) from None
     if args.source.is_dir():
+        from collections.abc import Iterator
+
         from tqdm import tqdm
 
-        def progress(it, total):  # type: ignore[no-untyped-def]
-            return tqdm(it, total=total, desc="aligning", unit="file", file=sys.stderr,
-                        disable=None)
+        from services.align_files import FileResult
+
+        def progress(it: Iterator[FileResult], total: int) -> Iterator[FileResult]:
+            return iter(tqdm(it, total=total, desc="aligning", unit="file", file=sys.stderr,
+                             disable=None))
 
         dataset = align_dataset(args.source, args.out, params, jobs=max(1, args.jobs),
                                 progress=progress)
