@@ -83,6 +83,18 @@ def test_friction_decays_over_the_first_radian_not_instantly() -> None:
     assert at[2] < b3.kinetic_nm + 0.05 * excess
 
 
+def test_honey_sticks_again_between_turns_and_dry_threads_do_not() -> None:
+    # Table 4.2 groups b4's later turns with the dry bottles' first: each later honey turn
+    # opens by breaking a re-stuck film of about a dry bottle's break-away.
+    b2, b4 = BOTTLES["b2"], BOTTLES["b4"]
+    start = 3.0  # rad turned before this turn
+    opening = friction_torque(b4, np.array([start, start + 1.5]), start)
+    assert opening[0] == pytest.approx(b2.breakaway_nm, rel=0.1)
+    assert opening[1] < b4.kinetic_nm + 0.05 * b4.restick_nm
+    assert friction_torque(b2, np.array([start]), start)[0] == pytest.approx(
+        float(friction_torque(b2, np.array([start]))[0]))
+
+
 def test_first_turn_torque_stays_high_after_break_away() -> None:
     demo = make_demonstration("b3c3", 1)
     first = demo.cycles[0]

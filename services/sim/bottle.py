@@ -13,10 +13,12 @@ demonstrator from about 2 m). Wrench: sensor frame aligned with ``mocap_world``;
 pushing down on the cap, Tz positive in the opening (counter-clockwise from above) sense.
 
 Calibration (``shared/notes/rig-calibration.md``): the friction levels line up so that b1's
-break-away ≈ b2/b3's kinetic and b2/b3's break-away ≈ b4's kinetic; friction decays towards
-kinetic over about the first radian; grip depends only weakly on cap radius; trials vary by
-about ±8 % in amplitude and ±15 % in duration. These values make the thesis' clustering
-(Table 4.2) emerge, so keep them.
+break-away ≈ its own kinetic ≈ b2/b3's kinetic (lotion leaves little stick-slip), and the
+honey of b4 sticks again between turns to about b2/b3's break-away, so each later b4 turn
+(phase II) opens like a dry bottle's first (phase I); friction decays towards kinetic over
+about the first radian; grip depends only weakly on cap radius; trials vary by about ±8 % in
+amplitude and ±15 % in duration. These values make the thesis' clustering (Table 4.2)
+emerge with the cap's displacement within each cycle as s, so keep them.
 """
 
 from __future__ import annotations
@@ -69,6 +71,9 @@ class Bottle:
         Angle constant of the exponential decay from break-away to kinetic, rad.
     height_m : float
         Height of the bottle mouth above the table, m.
+    restick_nm : float
+        Excess over kinetic, N·m, that a sticky thread regains while the hand is off the cap
+        between turns; it lets go again over ``decay_rad`` at the start of every later turn.
     """
 
     name: str
@@ -77,6 +82,7 @@ class Bottle:
     kinetic_nm: float
     decay_rad: float
     height_m: float
+    restick_nm: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -116,10 +122,14 @@ class Setup:
 
 BOTTLES: MappingProxyType[str, Bottle] = MappingProxyType(
     {
-        "b1": Bottle("b1", "body-lotion bottle, lubricated with lotion", 0.65, 0.30, 0.30, 0.18),
+        # Lubricated: hardly any stick-slip, so kinetic stays close to break-away.
+        "b1": Bottle("b1", "body-lotion bottle, lubricated with lotion", 0.65, 0.55, 0.30, 0.18),
         "b2": Bottle("b2", "dry plastic bottle", 1.50, 0.60, 0.30, 0.20),
         "b3": Bottle("b3", "dry plastic bottle", 1.45, 0.58, 0.30, 0.22),
-        "b4": Bottle("b4", "honey bottle, honey left on the thread", 3.50, 1.30, 0.35, 0.16),
+        # Honey glues the cap; while the hand is off it, the film sticks again (to about a dry
+        # bottle's break-away) and lets go at the start of each later turn.
+        "b4": Bottle("b4", "honey bottle, honey left on the thread", 3.50, 0.60, 0.35, 0.16,
+                     restick_nm=0.90),
         "b5": Bottle("b5", "large dry plastic bottle (novel)", 2.20, 0.90, 0.30, 0.30),
         "b6": Bottle("b6", "glass bottle with a plastic cap (novel)", 1.00, 0.42, 0.30, 0.24),
     }
@@ -343,15 +353,24 @@ class _Plan:
     lift_time: float
 
 
-def friction_torque(bottle: Bottle, angle_rad: np.ndarray) -> np.ndarray:
+def friction_torque(
+    bottle: Bottle, angle_rad: np.ndarray, turn_start_rad: np.ndarray | float = 0.0
+) -> np.ndarray:
     """Nominal thread friction torque, N·m, at ``angle_rad`` turned since break-away.
 
     Break-away at 0 decays exponentially to kinetic over about the first radian (a seal, or
-    honey, letting go); an instant drop would make cycle 1 look like the later ones.
+    honey, letting go); an instant drop would make cycle 1 look like the later ones. A later
+    turn, starting at ``turn_start_rad`` > 0, first breaks what the thread re-stuck while at
+    rest (``bottle.restick_nm``, e.g. honey re-adhering), which lets go the same way.
     """
     theta = np.maximum(np.asarray(angle_rad, dtype=float), 0.0)
+    start = np.asarray(turn_start_rad, dtype=float)
     excess = bottle.breakaway_nm - bottle.kinetic_nm
-    return bottle.kinetic_nm + excess * np.exp(-theta / bottle.decay_rad)
+    torque = bottle.kinetic_nm + excess * np.exp(-theta / bottle.decay_rad)
+    since = np.maximum(theta - start, 0.0)
+    return torque + np.where(start > 0.0, bottle.restick_nm, 0.0) * np.exp(
+        -since / bottle.decay_rad
+    )
 
 
 def _smooth(x: np.ndarray) -> np.ndarray:
@@ -508,7 +527,7 @@ def _contact_state(plan: _Plan, bottle: Bottle, t: np.ndarray) -> _Contact:
     i, inside = _active(plan.contact_start, plan.contact_end, t)
     theta = _cap_angle(plan, t)
     ripple = 1.0 + _RIPPLE * np.sin(3.0 * theta + plan.ripple_phase)
-    level = plan.cycle_scale[i] * friction_torque(bottle, theta) * ripple
+    level = plan.cycle_scale[i] * friction_torque(bottle, theta, plan.angle_start[i]) * ripple
     up = (t - plan.contact_start[i]) / (plan.rot_start[i] - plan.contact_start[i])
     down = (t - plan.rot_end[i]) / (plan.contact_end[i] - plan.rot_end[i])
     torque = np.where(inside, level * _smooth(up) * (1.0 - _smooth(down)), 0.0)
