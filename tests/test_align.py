@@ -217,6 +217,18 @@ def test_a_missing_channel_is_named() -> None:
         align(rec)
 
 
+def test_a_session_without_a_kinect_aligns_the_other_three(tmp_path: Path) -> None:
+    rec = simulated_recording(SETUP, TRIAL, SEED, devices=("ft", "mocap", "tactile"))
+    aligned = align(rec)
+    assert set(aligned.clocks) == {"ft", "mocap", "tactile"}
+    assert "skeleton_m" not in aligned.streams
+    assert [s.label for s in aligned.segments] == [
+        c.label for c in make_demonstration(SETUP, TRIAL, SEED).cycles]
+    path = tmp_path / "a.mcap"
+    write_aligned(path, aligned, source_metadata=rec.metadata)
+    assert "skeleton" not in read_aligned(path).series
+
+
 def test_bad_parameters_are_refused() -> None:
     with pytest.raises(ValueError, match="cutoff_hz"):
         AlignParams(cutoff_hz=80.0)
