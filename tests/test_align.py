@@ -229,6 +229,12 @@ def test_a_session_without_a_kinect_aligns_the_other_three(tmp_path: Path) -> No
     assert "skeleton" not in read_aligned(path).series
 
 
+def test_a_kinect_in_the_session_without_its_stream_is_named() -> None:
+    rec = simulated_recording(SETUP, TRIAL, SEED)
+    with pytest.raises(AlignmentError, match=r"channel kinect missing"):
+        align(replace(rec, skeleton=None))  # the session lists a Kinect, the file has none
+
+
 def test_bad_parameters_are_refused() -> None:
     with pytest.raises(ValueError, match="cutoff_hz"):
         AlignParams(cutoff_hz=80.0)
