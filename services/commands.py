@@ -135,13 +135,17 @@ def cmd_align(args: argparse.Namespace) -> int:
         from services.align_files import FileResult
 
         def progress(it: Iterator[FileResult], total: int) -> Iterator[FileResult]:
-            return iter(tqdm(it, total=total, desc="aligning", unit="file", file=sys.stderr,
-                             disable=None))
+            # Each file's line as it is done, above a progress bar (on a terminal).
+            with tqdm(total=total, desc="aligning", unit="file", file=sys.stderr,
+                      disable=None) as bar:
+                for result in it:
+                    tqdm.write(result.line(), file=sys.stdout)
+                    bar.update()
+                    yield result
 
         dataset = align_dataset(args.source, args.out, params, jobs=max(1, args.jobs),
                                 progress=progress)
-        for line in dataset.lines():
-            print(line)
+        print(dataset.lines()[-1])
         return 0 if dataset.ok else 1
     if not args.source.exists():
         raise PbdlabError(f"{args.source}: no such file or folder")

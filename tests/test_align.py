@@ -306,6 +306,20 @@ def test_dataset_folder_gets_an_index_of_every_segment(recorded: Path, tmp_path:
     assert (tmp_path / "aligned" / "b1c3_t1.alignment.json").is_file()
 
 
+def test_a_bad_file_in_a_dataset_is_listed_and_the_rest_aligned(recorded: Path,
+                                                                 tmp_path: Path) -> None:
+    mixed = tmp_path / "mixed"
+    mixed.mkdir()
+    (mixed / "b1c3_t1.raw.mcap").write_bytes((recorded / "b1c3_t1.raw.mcap").read_bytes())
+    (mixed / "b9c9_t1.raw.mcap").write_text("not a recording\n")
+    res = run("align", str(mixed), "--out", str(tmp_path / "out"))
+    assert res.returncode == 1 and "Traceback" not in res.stderr
+    assert "FAILED" in res.stdout and "b9c9_t1.raw.mcap" in res.stdout
+    index = json.loads((tmp_path / "out" / "index.json").read_text())
+    assert [f["session_id"] for f in index["files"]] == ["b1c3_t1"]
+    assert len(index["failed"]) == 1 and "not an MCAP file" in index["failed"][0]["error"]
+
+
 def test_truncated_raw_file_is_aligned_from_what_it_holds(recorded: Path, tmp_path: Path) -> None:
     data = (recorded / "b1c3_t1.raw.mcap").read_bytes()
     cut = tmp_path / "cut.raw.mcap"
