@@ -21,6 +21,8 @@ from scipy.signal import find_peaks
 
 __all__ = ["Pulse", "PulseSpec", "fit_pulse", "find_triples", "pulse_candidates", "raised_cosine"]
 
+MIN_SAMPLES_IN_PULSE = 3
+
 
 @dataclass(frozen=True)
 class PulseSpec:
@@ -166,7 +168,12 @@ def fit_pulse(
     c, w, a = fit.x[:3]
     if not fit.success or a <= 0 or abs(c) > 0.5 * w_hi or not 0.5 * w_lo <= w <= 2.0 * w_hi:
         return None
-    dof = max(len(xs) - len(p0), 1)
+    # A pulse must rest on enough samples to be a shape, not an exact fit to a few points
+    # (which would claim a zero timing error).
+    inside = int(np.count_nonzero(np.abs(ts - c) < 0.5 * w))
+    if inside < MIN_SAMPLES_IN_PULSE or len(xs) - len(p0) < MIN_SAMPLES_IN_PULSE:
+        return None
+    dof = len(xs) - len(p0)
     rms = float(np.sqrt(np.sum(fit.fun**2) / dof))
     sigma = _centre_sigma(fit.jac, rms)
     return Pulse(

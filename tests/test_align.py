@@ -53,6 +53,13 @@ def test_pulse_fit_times_a_30hz_pulse_well_below_one_frame() -> None:
     assert abs(p.width_s - 0.15) < 1e-3
 
 
+def test_a_pulse_on_too_few_samples_is_not_a_timing() -> None:
+    # three samples at 30 Hz under a 60 ms pulse: any centre fits them exactly
+    t = np.array([0.0, 0.033, 0.066, 0.1, 0.133, 0.166, 0.2, 0.233, 0.266])
+    x = raised_cosine(t, 0.12, 0.06, 0.02)
+    assert fit_pulse(t, x, 0.12, PulseSpec(width_s=(0.05, 0.3))) is None
+
+
 def test_gaps_stay_gaps_and_are_not_filled() -> None:
     t = np.concatenate([np.arange(0, 1, 0.01), np.arange(1.2, 2, 0.01)])  # 200 ms hole
     x = np.sin(t)
