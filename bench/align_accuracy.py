@@ -26,6 +26,7 @@ from scipy.signal import correlate, correlation_lags
 from tqdm import tqdm
 
 from recorder.align import CHANNELS, Aligned, align
+from recorder.align import tap_signals as aligner_tap_signals
 from recorder.reading import RecordingArrays, read_recording
 from services.sim.bottle import TRAINING_SETUPS
 from services.sim.devices import DEVICE_SPECS, DeviceClock, DeviceSpec
@@ -35,8 +36,6 @@ MEDIAN_TARGET_MS = 0.5
 MAX_TARGET_MS = 2.0
 SPEED_TARGET_X = 300.0
 SWEEP_SEED = 20250613
-_ARM_JOINTS = ("hand_right", "wrist_right")
-_TRACKED = 2
 
 
 # --- ground truth -----------------------------------------------------------------------------
@@ -82,32 +81,13 @@ def truth_of(rec: RecordingArrays) -> Truth:
 
 
 def tap_signals(rec: RecordingArrays) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Per channel the aligner's 1-D tap signal (pulses up): (stamps int64 ns, values), sorted.
-
-    Fz (N); −hand z (m); tactile total force (N); −mean camera y of the tracked arm joints (m).
-    """
+    """Per channel the aligner's own 1-D tap signal: (stamps int64 ns, values), finite, sorted."""
     out: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-
-    def add(channel: str, stamp_ns: np.ndarray, x: np.ndarray) -> None:
+    for channel, (stamp_ns, x) in aligner_tap_signals(rec).items():
         ok = np.isfinite(x)
         order = np.argsort(stamp_ns[ok], kind="stable")
-        out[channel] = (np.asarray(stamp_ns[ok][order], np.int64), x[ok][order])
-
-    if rec.wrench is not None:
-        add("ft", rec.wrench.stamp_ns, rec.wrench.force_n[:, 2].astype(np.float64))
-    if "hand" in rec.poses:
-        add("mocap", rec.poses["hand"].stamp_ns, -rec.poses["hand"].translation_m[:, 2])
-    if rec.tactile is not None:
-        total = rec.tactile.total_force_n()
-        add("tactile", rec.tactile.stamp_ns, total if total is not None
-            else rec.tactile.pressure_kpa.astype(np.float64).sum(axis=1))
-    sk = rec.skeleton
-    if sk is not None:
-        joints = [sk.joint_names.index(j) for j in _ARM_JOINTS if j in sk.joint_names]
-        if joints:
-            down = -sk.position_m[:, joints, 1].mean(axis=1)
-            down[(sk.state[:, joints] != _TRACKED).any(axis=1)] = np.nan
-            add("kinect", sk.stamp_ns, down)
+        out[channel] = (np.asarray(stamp_ns[ok][order], np.int64),
+                        np.asarray(x[ok][order], np.float64))
     return out
 
 

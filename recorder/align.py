@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import os
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 from typing import Any
 
@@ -59,6 +59,7 @@ __all__ = [
     "ChannelClock",
     "Segment",
     "align",
+    "tap_signals",
 ]
 
 REQUIRED = ("ft", "mocap", "tactile")
@@ -271,6 +272,33 @@ class _Signal:
         return (self.stamp_ns - self.origin_ns).astype(np.float64) * 1e-9
 
 
+def tap_signals(rec: RecordingArrays) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Each present channel's 1-D tap signal (pulses up): (device stamps int64 ns, values).
+
+    Fz (N); the hand marker's −z (m); the glove's total force Σ p·A (N; the pressure sum in
+    kPa without patch areas); −mean camera y of the tracked arm joints (m, NaN where one is
+    not tracked). In the order the recording holds them.
+    """
+    out: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    if rec.wrench is not None:
+        out["ft"] = (rec.wrench.stamp_ns, rec.wrench.force_n[:, 2])
+    if "hand" in rec.poses:
+        hand = rec.poses["hand"]
+        out["mocap"] = (hand.stamp_ns, -hand.translation_m[:, 2])
+    if rec.tactile is not None:
+        total = rec.tactile.total_force_n()
+        out["tactile"] = (rec.tactile.stamp_ns, total if total is not None
+                          else rec.tactile.pressure_kpa.astype(np.float64).sum(axis=1))
+    sk = rec.skeleton
+    if sk is not None:
+        joints = [sk.joint_names.index(j) for j in _ARM_JOINTS if j in sk.joint_names]
+        if joints:
+            down = -sk.position_m[:, joints, 1].mean(axis=1)  # camera y is up
+            down[(sk.state[:, joints] != 2).any(axis=1)] = np.nan  # only tracked joints tap
+            out["kinect"] = (sk.stamp_ns, down)
+    return out
+
+
 def _signals(rec: RecordingArrays) -> dict[str, _Signal]:
     where = str(rec.path)
     present = {
@@ -287,31 +315,17 @@ def _signals(rec: RecordingArrays) -> dict[str, _Signal]:
         found = ", ".join(sorted(rec.messages)) or "none"
         raise AlignmentError(
             f"{where}: channel {', '.join(missing)} missing (found streams: {found})")
+    raw = tap_signals(rec)
+    if rec.skeleton is not None and "kinect" not in raw:
+        raise AlignmentError(f"{where}: channel kinect has none of the joints {_ARM_JOINTS}")
     out: dict[str, _Signal] = {}
-
-    def add(channel: str, stamp_ns: np.ndarray, x: np.ndarray) -> None:
+    for channel, (stamp_ns, x) in raw.items():
         stamp_ns = np.asarray(stamp_ns, dtype=np.int64)
         if len(stamp_ns) < 16:
             raise AlignmentError(f"{where}: channel {channel} has only {len(stamp_ns)} samples")
         order = np.argsort(stamp_ns, kind="stable")
         out[channel] = _Signal(channel, stamp_ns[order], int(stamp_ns[order][0]),
                                np.asarray(x, dtype=np.float64)[order])
-
-    assert rec.wrench is not None and rec.tactile is not None
-    add("ft", rec.wrench.stamp_ns, rec.wrench.force_n[:, 2])
-    hand = rec.poses["hand"]
-    add("mocap", hand.stamp_ns, -hand.translation_m[:, 2])
-    total = rec.tactile.total_force_n()
-    add("tactile", rec.tactile.stamp_ns, total if total is not None
-        else rec.tactile.pressure_kpa.astype(np.float64).sum(axis=1))
-    if rec.skeleton is not None:
-        sk = rec.skeleton
-        joints = [sk.joint_names.index(j) for j in _ARM_JOINTS if j in sk.joint_names]
-        if not joints:
-            raise AlignmentError(f"{where}: channel kinect has none of the joints {_ARM_JOINTS}")
-        down = -sk.position_m[:, joints, 1].mean(axis=1)  # camera y is up
-        down[(sk.state[:, joints] != 2).any(axis=1)] = np.nan  # only tracked joints time a tap
-        add("kinect", sk.stamp_ns, down)
     return out
 
 
@@ -521,18 +535,12 @@ def _clocks(signals: dict[str, _Signal], taps: dict[str, _Taps], ref: str) -> di
             offset_sigma_s=a_sigma,
         )
     if taps[ref].end is None:
-        out[ref] = _replace(out[ref], drift_ppm=None)
+        out[ref] = replace(out[ref], drift_ppm=None)
     return out
 
 
 def _all(t: _Taps) -> list[Pulse]:
     return t.start + (t.end or [])
-
-
-def _replace(c: ChannelClock, **changes: Any) -> ChannelClock:
-    values = {f: getattr(c, f) for f in c.__dataclass_fields__}
-    values.update(changes)
-    return ChannelClock(**values)
 
 
 def _skeleton_clock(rec: RecordingArrays, sig: _Signal, clocks: dict[str, ChannelClock],
@@ -765,9 +773,9 @@ def _derived(rec: RecordingArrays, streams: dict[str, np.ndarray], valid: dict[s
     assert rec.tactile is not None
     # The angle is unwrapped at the mocap's own rate, where a turn between samples is small.
     cap = rec.poses["cap"]
-    order = np.argsort(t_src["cap_rotation"], kind="stable")
+    # In stamp order, which is the order of the common times in ``t_src`` (a rising map).
     q = cap.rotation_xyzw[np.argsort(cap.stamp_ns, kind="stable")]
-    angle_src = cap_angle(q, axis)[order] if len(order) else np.empty(0)
+    angle_src = cap_angle(q, axis) if len(q) else np.empty(0)
     angle, ok = resample_linear(t_src["cap_rotation"], angle_src, grid, params.max_gap_samples)
     angle = lowpass(angle, ok, params.cutoff_hz, params.filter_order)
     torque = streams["wrench"][:, 3:] @ axis

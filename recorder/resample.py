@@ -10,6 +10,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.signal import butter, sosfiltfilt
 
+from recorder.quaternion import quat_mul
+
 __all__ = [
     "RATE_HZ",
     "cap_angle",
@@ -136,20 +138,9 @@ def gap_runs(grid: np.ndarray, valid: np.ndarray) -> list[tuple[float, float]]:
 def cap_angle(q: np.ndarray, axis: np.ndarray) -> np.ndarray:
     """Accumulated rotation about ``axis`` since the first sample, rad (unwrapped twist)."""
     q0_conj = q[0] * np.array([-1.0, -1.0, -1.0, 1.0])
-    rel = _quat_mul(np.broadcast_to(q0_conj, q.shape), q)
+    rel = quat_mul(np.broadcast_to(q0_conj, q.shape), q)
     twist = 2.0 * np.arctan2(rel[:, :3] @ axis, rel[:, 3])
     return np.unwrap(twist, period=2.0 * np.pi)
-
-
-def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    ax, ay, az, aw = a.T
-    bx, by, bz, bw = b.T
-    return np.stack([
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-        aw * bw - ax * bx - ay * by - az * bz,
-    ], axis=1)
 
 
 def sign_continuity(q: np.ndarray) -> np.ndarray:

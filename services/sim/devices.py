@@ -16,6 +16,7 @@ from types import MappingProxyType
 
 import numpy as np
 
+from recorder.quaternion import quat_mul
 from services.sim.bottle import JOINT_NAMES, PATCH_AREA_MM2, PATCH_NAMES, Demonstration
 
 __all__ = [
@@ -206,26 +207,11 @@ def _stamps_ns(clock: DeviceClock, t_s: np.ndarray, rng: np.random.Generator) ->
     return np.maximum.accumulate(ns - steps) + steps
 
 
-def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product of quaternions (n, 4) stored x, y, z, w."""
-    ax, ay, az, aw = a.T
-    bx, by, bz, bw = b.T
-    return np.stack(
-        [
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-            aw * bw - ax * bx - ay * by - az * bz,
-        ],
-        axis=1,
-    )
-
-
 def _noisy_rotation(q: np.ndarray, sigma_rad: float, rng: np.random.Generator) -> np.ndarray:
     """``q`` (n, 4) xyzw perturbed by a small random rotation of σ ``sigma_rad`` per axis."""
     half = 0.5 * rng.normal(0.0, sigma_rad, (len(q), 3))
     delta = np.concatenate([half, np.ones((len(q), 1))], axis=1)
-    out = _quat_mul(q, delta)
+    out = quat_mul(q, delta)
     return out / np.linalg.norm(out, axis=1, keepdims=True)
 
 
