@@ -1,0 +1,1 @@
+"""Trainer services: read aligned datasets, learn models (``learning/``), write artifacts."""
