@@ -164,3 +164,26 @@ def _index(folder: Path, result: DatasetResult) -> dict[str, Any]:
             segments.append({**s, "session_id": name, "file": f.out.name})
     return {"source": str(folder), "rate_hz": 100, "files": files, "segments": segments,
             "failed": failed}
+
+
+def _simulated_job(args: tuple[str, int, int, Path]) -> Path:
+    from services.sim.recording import simulated_recording
+
+    setup, trial, seed, out = args
+    rec = simulated_recording(setup, trial, seed)
+    path = out / f"{setup}_t{trial}.aligned.mcap"
+    write_aligned(path, align(rec), rig=rec.rig, source_metadata=rec.metadata)
+    return path
+
+
+def simulate_aligned_dataset(out: Path, setups: tuple[str, ...], trials: int, seed: int = 0, *,
+                             jobs: int = 1) -> list[Path]:
+    """Aligned files of simulated trials without the rig and Zenoh (for benches and quick
+    datasets): the simulator's sampled arrays, as a raw file of the same trial reads, go
+    through the same aligner and writer as ``pbdlab align``."""
+    out.mkdir(parents=True, exist_ok=True)
+    work = [(s, t, seed, out) for s in setups for t in range(1, trials + 1)]
+    if jobs > 1:
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            return list(pool.map(_simulated_job, work))
+    return [_simulated_job(w) for w in work]

@@ -146,6 +146,54 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1),
                    help="worker processes in folder mode (default: up to 2)")
 
+    p = sub.add_parser("train", help="learn models from an aligned dataset")
+    kind = p.add_subparsers(dest="model", required=True, metavar="MODEL")
+    t = kind.add_parser(
+        "mosaic", help="DTW-cluster the turning cycles into modules; forward/inverse GMMs each",
+        description="Thesis ch. 4: the first cycles of every aligned trial as {s, τ, F}, DTW "
+                    "distances, Algorithm 1 with a threshold from same-setup same-cycle "
+                    "repeats, then a forward and an inverse GMM per cluster (components by "
+                    "BIC, checked by 5-fold cross-validation), and one GMM over all data as a "
+                    "baseline. Writes MODEL_DIR/manifest.json, arrays.npz and a report/.")
+    t.add_argument("dataset", type=Path, help="folder of *.aligned.mcap (pbdlab align DIR --out)")
+    t.add_argument("--out", type=Path, required=True, help="model folder to write")
+    t.add_argument("--cycles", type=int, default=4,
+                   help="cycles taken from every trial (default 4, as the thesis)")
+    t.add_argument("--margin", type=float, default=0.10,
+                   help="threshold margin over the largest same-setup same-cycle distance "
+                        "(default 0.10)")
+    t.add_argument("--max-gap-s", type=float, default=0.1,
+                   help="longest run of missing ticks bridged inside a cycle, s (default 0.1)")
+    t.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1),
+                   help="worker processes for the DTW matrix (default: up to 2)")
+    t.add_argument("--seed", type=int, default=0, help="seed of the GMM fits (default 0)")
+
+    p = sub.add_parser("run", help="run a learnt controller on a simulated robot")
+    kind = p.add_subparsers(dest="task", required=True, metavar="TASK")
+    r = kind.add_parser(
+        "bottle", help="open a bottle with a MOSAIC model (Algorithm 2)",
+        description="A KUKA arm with a three-finger hand opens a bottle in a pybullet world: "
+                    "reach, turn (MOSAIC at 100 Hz: responsibilities from the forward models, "
+                    "the command from the inverse models, plus the compensational torque), "
+                    "release; four cycles, then more until the cap lifts. The run is "
+                    "published on zenoh; --out records it.")
+    r.add_argument("--model", type=Path, required=True, help="model folder (pbdlab train mosaic)")
+    r.add_argument("--bottle", choices=("b1", "b2", "b3", "b4", "b5", "b6"), required=True,
+                   help="bottle to open (b1, b4 trained on; b5, b6 novel)")
+    r.add_argument("--tight", action="store_true",
+                   help="b4 screwed tight (default: b4 starts loosely screwed, as the thesis "
+                        "tested it)")
+    r.add_argument("--single-gmm", action="store_true",
+                   help="use the model's one-GMM baseline instead of the modules")
+    r.add_argument("--max-cycles", type=int, default=10,
+                   help="give up after this many cycles (default 10)")
+    r.add_argument("--out", type=Path, default=None, help="record the run into this MCAP file")
+    r.add_argument("--rrd", type=Path, default=None, help="write a Rerun file of the run")
+    r.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    r.add_argument("--rig", default="robot1", help="rig name in the key expressions")
+    r.add_argument("--seed", type=int, default=0, help="sensor-noise seed (default 0)")
+    _add_transport(r)
+
     p = sub.add_parser("view", help="show a recording in Rerun, or convert it to .rrd")
     p.add_argument("file", type=Path, help="MCAP recording")
     p.add_argument("--out", type=Path, help="write this .rrd instead of opening a viewer")

@@ -261,3 +261,49 @@ def align_summary(report: dict[str, object]) -> list[str]:
         lines.append(f"  cycle {seg['label']} (phase {seg['phase']}): "
                      f"{seg['start_s']:.2f}-{seg['end_s']:.2f} s after the last tap")
     return lines
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from services.trainer.mosaic import TrainConfig, train_mosaic
+
+    if args.cycles < 1:
+        raise PbdlabError(f"--cycles must be ≥ 1, got {args.cycles}")
+    if not 0.0 <= args.margin < 10.0:
+        raise PbdlabError(f"--margin must be in [0, 10), got {args.margin}")
+    cfg = TrainConfig(n_cycles=args.cycles, margin=args.margin, max_gap_s=args.max_gap_s,
+                      jobs=max(1, args.jobs), seed=args.seed)
+    stages = 8  # read, DTW, clustering, three modules and the baseline (typ.), writing
+    with tqdm(total=stages, desc="training", unit="stage", file=sys.stderr,
+              disable=None) as bar:
+        def tick(text: str) -> None:
+            bar.set_postfix_str(text)
+            if bar.n < bar.total:
+                bar.update()
+
+        result = train_mosaic(args.dataset, args.out, cfg, progress=tick)
+    print(mosaic_summary(result.report, args.out))
+    return 0
+
+
+def mosaic_summary(report: dict[str, object], out: Path) -> str:
+    """The clustering and the modules, as lines for the terminal."""
+    th = report["threshold_derivation"]
+    assert isinstance(th, dict)
+    lines = [f"{report['n_cycles']} cycles; threshold {report['threshold']:.4f} = largest "
+             f"same-setup same-cycle distance {th['largest_within_group']:.4f} "
+             f"({th['group']['setup']} cycle {th['group']['cycle']}) × {1 + th['margin']:.2f}",
+             f"{len(report['clusters'])} clusters after {report['merge_levels']} levels of "  # type: ignore[arg-type]
+             f"merging (scipy average linkage at the same threshold "
+             f"{'agrees' if report['scipy_agrees'] else 'differs'}):"]
+    modules = report["modules"]
+    assert isinstance(modules, dict)
+    clusters = report["clusters"]
+    assert isinstance(clusters, list)
+    for k, labels in enumerate(clusters):
+        m = modules[f"cluster{k + 1}"]
+        lines.append(f"  cluster {k + 1}: {m['cycles']} cycles, forward K={m['forward_components']}"
+                     f", inverse K={m['inverse_components']}: {' '.join(labels)}")
+    lines.append(f"model: {out} (report in {out / 'report'})")
+    return "\n".join(lines)

@@ -71,6 +71,9 @@ def write_artifact(folder: Path, *, kind: str, version: int, arrays: dict[str, n
             raise ArtifactError(f"array {name!r} has dtype object; it would need a pickle")
     folder.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", dir=folder.parent))
+    umask = os.umask(0)
+    os.umask(umask)
+    tmp.chmod(0o777 & ~umask)  # mkdtemp makes it private; a model folder is not
     try:
         payload: dict[str, Any] = {k: np.asarray(v) for k, v in arrays.items()}
         np.savez(tmp / ARRAYS, **payload)

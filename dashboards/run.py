@@ -1,0 +1,111 @@
+"""Rerun layout and logging for a robot run opening a bottle (thesis Figs. 4-13 to 4-16).
+
+The cap's accumulated displacement, the torque on the bottle's sensor, the grip force and
+each module's responsibility factor, every turning cycle its own coloured series
+(``/torque/cycles/3``). Rerun plots against the time panel's timeline, so every turning tick
+is on two: ``displacement_mrad`` (the cap's accumulated displacement, milliradians; the
+default, for torque and responsibilities against displacement as in Figs. 4-13 to 4-16) and
+``t`` (s since the run started; the cap displacement plot needs it). ``/cycles`` has one text
+row per cycle (dominant module, peak torque).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from dashboards.aligned import cycle_color
+
+TIME = "t"
+DISPLACEMENT = "displacement_mrad"
+CAP = "/cap_displacement"
+TORQUE = "/torque"
+RESPONSIBILITY = "/responsibility"
+GRIP = "/grip_force"
+CYCLES = "/cycles"
+
+# Module colours: the thesis' clusters 1, 2, 3 in red, green, blue, then more.
+_MODULE_RGB = ((214, 39, 40), (44, 160, 44), (31, 119, 180), (255, 127, 14), (148, 103, 189))
+
+
+def blueprint() -> rrb.Blueprint:
+    """Displacement over time on top; torque and responsibilities over displacement below."""
+    return rrb.Blueprint(
+        rrb.Vertical(
+            rrb.TimeSeriesView(name="Cap displacement (rad) over time (s)", origin=CAP),
+            rrb.Horizontal(
+                rrb.TimeSeriesView(name="Torque (N·m) over displacement (mrad)", origin=TORQUE),
+                rrb.TimeSeriesView(name="Responsibility factors over displacement (mrad)",
+                                   origin=RESPONSIBILITY),
+            ),
+            rrb.Horizontal(
+                rrb.TimeSeriesView(name="Grip force (N) over displacement (mrad)", origin=GRIP),
+                rrb.TextLogView(name="Cycles", origin=CYCLES),
+            ),
+            row_shares=[2, 3, 2],
+        ),
+        rrb.TimePanel(timeline=DISPLACEMENT),
+    )
+
+
+def module_color(k: int) -> tuple[int, int, int]:
+    """Colour of module ``k`` (0-based) in the responsibility plot."""
+    return _MODULE_RGB[k % len(_MODULE_RGB)]
+
+
+def log_run(rec: rr.RecordingStream, *, t_s: np.ndarray, cap_rad: np.ndarray,
+            cycle: np.ndarray, turning: np.ndarray, torque_nm: np.ndarray, grip_n: np.ndarray,
+            responsibilities: np.ndarray, module_names: Sequence[str],
+            cycle_notes: Sequence[str], strict: bool | None = None) -> None:
+    """Log one run column by column.
+
+    Arrays are per control tick (n,): ``t_s`` s, ``cap_rad`` the cap's accumulated
+    displacement (rad), ``cycle`` the 1-based cycle, ``turning`` whether the hand turned in
+    that tick, ``torque_nm``, ``grip_n``; ``responsibilities`` (n, K). ``cycle_notes`` has
+    one line per cycle.
+    """
+    t = np.asarray(t_s, dtype=np.float64)
+    time_index = [rr.TimeColumn(TIME, duration=np.round(t * 1e9).astype("timedelta64[ns]"))]
+    rec.log(CAP, rr.SeriesLines(names="cap displacement (rad)", colors=[(200, 60, 60)]),
+            static=True, strict=strict)
+    rec.send_columns(CAP, time_index, rr.Scalars.columns(scalars=cap_rad), strict=strict)
+    mrad = np.round(np.asarray(cap_rad) * 1e3).astype(np.int64)
+    turning = np.asarray(turning, dtype=bool)
+    t_ns = np.round(t * 1e9).astype("timedelta64[ns]")
+    for k in np.unique(np.asarray(cycle)[turning]):
+        m = turning & (np.asarray(cycle) == k)
+        index = [rr.TimeColumn(DISPLACEMENT, sequence=mrad[m]),
+                 rr.TimeColumn(TIME, duration=t_ns[m])]
+        for root, values, unit in ((TORQUE, torque_nm, "N·m"), (GRIP, grip_n, "N")):
+            path = f"{root}/cycles/{int(k)}"
+            rec.log(path, rr.SeriesLines(names=f"cycle {int(k)} ({unit})",
+                                         colors=[cycle_color(int(k))]), static=True,
+                    strict=strict)
+            rec.send_columns(path, index, rr.Scalars.columns(scalars=np.asarray(values)[m]),
+                             strict=strict)
+        for j, name in enumerate(module_names):
+            path = f"{RESPONSIBILITY}/{name}/cycle_{int(k)}"
+            rec.log(path, rr.SeriesLines(names=name, colors=[module_color(j)]), static=True,
+                    strict=strict)
+            rec.send_columns(path, index,
+                             rr.Scalars.columns(scalars=np.asarray(responsibilities)[m, j]),
+                             strict=strict)
+    if len(cycle_notes):
+        starts = [float(t[np.argmax(np.asarray(cycle) == k + 1)]) for k in range(len(cycle_notes))]
+        rec.send_columns(CYCLES, [rr.TimeColumn(TIME, duration=np.round(
+            np.asarray(starts) * 1e9).astype("timedelta64[ns]"))],
+            rr.TextLog.columns(text=list(cycle_notes), level=["INFO"] * len(cycle_notes)),
+            strict=strict)
+
+
+def write_run_rrd(path: str, title: str, **arrays: object) -> None:
+    """Save a run as ``.rrd`` with :func:`blueprint` as its default layout."""
+    rec = rr.RecordingStream("pbdlab-run")
+    rec.save(path, default_blueprint=blueprint())
+    rec.send_recording_name(title)
+    log_run(rec, **arrays)  # type: ignore[arg-type]
+    rec.flush()
+    rec.disconnect()

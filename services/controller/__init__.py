@@ -1,0 +1,1 @@
+"""Controllers: learnt models closing the loop on a robot (a pybullet world, or hardware)."""

@@ -1,0 +1,278 @@
+"""``pbdlab train mosaic``: modules from demonstrations, thesis §4.3.3, end to end.
+
+Cycles {s, τ, F} (first four of every trial) → z-scored per dimension over the dataset → DTW
+matrix (thesis definition, :mod:`learning.dtw`) → threshold = largest same-setup same-cycle
+distance + 10 % → Algorithm 1 (scipy's average linkage at the same threshold beside it) →
+one module per cluster (forward and inverse GMM, components by BIC checked by 5-fold CV) →
+a MOSAIC controller, and one GMM over all cycles as the non-modular baseline.
+
+Clusters are numbered as the thesis numbers them, by the strategy's effort: cluster 1 has the
+highest mean peak torque of its cycles (b4c3's phase I in Table 4.2), the last the lowest.
+
+The model folder holds ``manifest.json`` + ``arrays.npz`` (:mod:`services.trainer.artifact`;
+``mosaic.*`` the modular controller, ``single.*`` the baseline, ``task.*`` what the robot
+needs of the task: desired turning rate, turn per cycle) and ``report/``: ``report.json``
+(``clusters``, ``threshold`` and how it was derived), ``table_4_2.md``, ``heatmap.png``
+(Fig. 4-10's order) and ``bic.png`` (Fig. 4-12).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from learning.clustering import (
+    ClusterResult,
+    Threshold,
+    scipy_average_clusters,
+    threshold_agglomerative,
+    within_group_threshold,
+)
+from learning.dtw import distance_matrix, normalise
+from learning.mosaic import Module, MosaicController, fit_module
+from services.trainer.artifact import read_artifact, write_artifact
+from services.trainer.dataset import Cycle, Dataset, DatasetError, load_cycles
+from services.trainer.report import bic_png, heatmap_png, table_4_2
+
+__all__ = ["KIND", "VERSION", "MosaicModel", "TrainConfig", "TrainResult", "load_model",
+           "train_mosaic"]
+
+KIND = "mosaic"
+VERSION = 1
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """``pbdlab train mosaic`` options."""
+
+    n_cycles: int = 4
+    margin: float = 0.10
+    max_gap_s: float = 0.1
+    jobs: int = 2
+    seed: int = 0
+    n_components: int | None = None  # None: BIC scan per model; an int fixes every size
+
+
+@dataclass
+class TrainResult:
+    """What training produced: the folder, the report (as report.json) and stage times, s."""
+
+    out: Path
+    report: dict[str, Any]
+    timings_s: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, eq=False)
+class MosaicModel:
+    """A loaded model: the modular controller, the one-GMM baseline and the task's rates."""
+
+    path: Path
+    manifest: dict[str, Any]
+    controller: MosaicController
+    single: MosaicController
+    turn_rate_rad_s: float
+    turn_rad: float
+
+    def fresh(self, *, single: bool = False) -> MosaicController:
+        """The chosen controller with its filter state reset."""
+        ctl = self.single if single else self.controller
+        ctl.reset()
+        return ctl
+
+
+def _peak_torque(c: Cycle) -> float:
+    return float(np.max(c.data[:, 1]))
+
+
+def _numbered(cycles: list[Cycle], result: ClusterResult) -> list[list[int]]:
+    """Clusters ordered by decreasing mean peak torque (cluster 1 = the hardest strategy)."""
+    return sorted(result.clusters, key=lambda m: -np.mean([_peak_torque(cycles[i]) for i in m]))
+
+
+def _turn_profile(cycles: list[Cycle]) -> tuple[float, float]:
+    """Median turn per cycle (rad) and turning rate (rad/s) while the cap moved (10–90 %)."""
+    turns, rates = [], []
+    for c in cycles:
+        s = c.data[:, 0]
+        total = float(s[-1])
+        turns.append(total)
+        lo, hi = np.argmax(s >= 0.1 * total), np.argmax(s >= 0.9 * total)
+        if hi > lo:
+            rates.append(0.8 * total / ((hi - lo) / 100.0))
+    return float(np.median(turns)), float(np.median(rates))
+
+
+def _fit_job(args: tuple[list[np.ndarray], str, int | None, int]) -> Module:
+    cycles, name, k, seed = args
+    return fit_module(cycles, name=name, n_components=k, random_state=seed)
+
+
+def _fit_all(groups: list[tuple[str, list[np.ndarray]]], cfg: TrainConfig,
+             tick: Callable[[str], None]) -> list[Module]:
+    work = [(cycles, name, cfg.n_components, cfg.seed) for name, cycles in groups]
+    # biggest first: the two worker processes then finish together
+    order = sorted(range(len(work)), key=lambda i: -sum(len(c) for c in work[i][0]))
+    out: dict[int, Module] = {}
+    if cfg.jobs > 1:
+        with ProcessPoolExecutor(max_workers=cfg.jobs) as pool:
+            futures = {pool.submit(_fit_job, work[i]): i for i in order}
+            for fut in futures:
+                out[futures[fut]] = fut.result()
+                tick(f"fitted {work[futures[fut]][1]}")
+    else:
+        for i in order:
+            out[i] = _fit_job(work[i])
+            tick(f"fitted {work[i][1]}")
+    return [out[i] for i in range(len(work))]
+
+
+def _selection_json(m: Module) -> dict[str, Any]:
+    out: dict[str, Any] = {"forward_components": m.forward.n_components,
+                           "inverse_components": m.inverse.n_components}
+    for part, sel in (("forward", m.forward_selection), ("inverse", m.inverse_selection)):
+        if sel is not None:
+            out[f"{part}_selection"] = {
+                "candidates": sel.candidates.tolist(), "bic": sel.bic.tolist(),
+                "cv_mean_loglik": sel.cv_mean.tolist(), "cv_se": sel.cv_se.tolist(),
+                "bic_choice": sel.n_components, "cv_best": sel.cv_best,
+                "cv_agrees": sel.cv_agrees, "rows_scanned": sel.n_rows, "folds": sel.n_folds}
+    return out
+
+
+def _threshold_json(th: Threshold, cycles: list[Cycle]) -> dict[str, Any]:
+    i, j = th.pair
+    return {"value": th.value, "largest_within_group": th.largest, "margin": th.margin,
+            "group": {"setup": th.group[0], "cycle": th.group[1]},
+            "pair": [cycles[i].session_id, cycles[j].session_id],
+            "rule": "largest DTW distance between trials of the same setup and the same cycle, "
+                    "times (1 + margin)"}
+
+
+def _labels(cycles: list[Cycle], members: list[int]) -> list[str]:
+    return sorted({cycles[i].label for i in members})
+
+
+def train_mosaic(dataset: Path, out: Path, cfg: TrainConfig | None = None, *,
+                 progress: Callable[[str], None] | None = None) -> TrainResult:
+    """Train from the aligned files in ``dataset`` and write the model folder ``out``.
+
+    ``progress`` is called with a short description after each of the stages (read, DTW,
+    clustering, each module fit, writing). Raises :class:`DatasetError` for a dataset that
+    cannot be trained on.
+    """
+    cfg = cfg or TrainConfig()
+    tick = progress or (lambda _s: None)
+    times: dict[str, float] = {}
+    t0 = time.perf_counter()
+    data: Dataset = load_cycles(Path(dataset), n_cycles=cfg.n_cycles, max_gap_s=cfg.max_gap_s)
+    cycles = data.cycles
+    times["read_s"] = time.perf_counter() - t0
+    tick(f"read {len(cycles)} cycles of {len(data.setups)} setups")
+
+    t1 = time.perf_counter()
+    series, mean, std = normalise([c.data for c in cycles])
+    dist = distance_matrix(series, jobs=cfg.jobs)
+    times["dtw_s"] = time.perf_counter() - t1
+    tick(f"DTW matrix {len(cycles)}×{len(cycles)}")
+
+    try:
+        th = within_group_threshold(dist, [(c.setup, c.cycle) for c in cycles], margin=cfg.margin)
+    except ValueError as exc:
+        raise DatasetError(f"{dataset}: {exc}") from None
+    result = threshold_agglomerative(dist, th.value)
+    clusters = _numbered(cycles, result)
+    reference = scipy_average_clusters(dist, th.value)
+    tick(f"{len(clusters)} clusters after {result.levels} levels of merging")
+
+    t2 = time.perf_counter()
+    names = [f"cluster{k + 1}" for k in range(len(clusters))]
+    groups = [(n, [cycles[i].data for i in m]) for n, m in zip(names, clusters, strict=True)]
+    groups.append(("single", [c.data for c in cycles]))
+    modules = _fit_all(groups, cfg, tick)
+    controller = MosaicController().fit(modules[:-1])
+    single = MosaicController().fit(modules[-1:])
+    times["fit_s"] = time.perf_counter() - t2
+    turn_rad, rate = _turn_profile(cycles)
+
+    cluster_of = np.empty(len(cycles), dtype=int)
+    for k, m in enumerate(clusters):
+        cluster_of[m] = k + 1
+    table = table_4_2(cycles, cluster_of.tolist())
+    report: dict[str, Any] = {
+        "clusters": [_labels(cycles, m) for m in clusters],
+        "threshold": th.value,
+        "threshold_derivation": _threshold_json(th, cycles),
+        "merge_levels": result.levels,
+        "members": [[f"{cycles[i].label}/t{cycles[i].trial}" for i in m] for m in clusters],
+        "split_labels": sorted({c.label for c in cycles
+                                if len({int(cluster_of[i]) for i, d in enumerate(cycles)
+                                        if d.label == c.label}) > 1}),
+        "scipy_average_clusters": sorted(
+            (_labels(cycles, m) for m in reference), key=lambda ls: ls[0]),
+        "scipy_agrees": sorted(map(sorted, reference)) == sorted(map(sorted, clusters)),
+        "modules": {n: {"cycles": len(m), **_selection_json(mod)}
+                    for n, m, mod in zip(names, clusters, modules, strict=False)},
+        "single_gmm": _selection_json(modules[-1]),
+        "normalisation": {"dims": ["s_rad", "torque_nm", "grip_n"], "mean": mean.tolist(),
+                          "std": std.tolist()},
+        "task": {"turn_rad": turn_rad, "turn_rate_rad_s": rate},
+        "n_cycles": len(cycles),
+        "timings_s": times,
+    }
+    arrays: dict[str, np.ndarray] = {f"mosaic.{k}": v for k, v in controller.to_arrays().items()}
+    arrays.update({f"single.{k}": v for k, v in single.to_arrays().items()})
+    arrays.update({"task.turn_rad": np.asarray(turn_rad),
+                   "task.turn_rate_rad_s": np.asarray(rate),
+                   "dtw.distance": dist,
+                   "dtw.labels": np.asarray([f"{c.label}/t{c.trial}" for c in cycles])})
+    curves = [(n, mod.forward_selection.candidates.tolist(),
+               {"forward": mod.forward_selection.bic.tolist(),
+                "inverse": mod.inverse_selection.bic.tolist()},
+               {"forward": mod.forward.n_components, "inverse": mod.inverse.n_components})
+              for n, mod in zip(names, modules, strict=False)
+              if mod.forward_selection is not None and mod.inverse_selection is not None]
+    files = {"report/report.json": (json.dumps(report, indent=1) + "\n").encode(),
+             "report/table_4_2.md": table.encode(),
+             "report/heatmap.png": heatmap_png(dist, cycles, th.value)}
+    if curves:
+        files["report/bic.png"] = bic_png(curves)
+    times["total_s"] = time.perf_counter() - t0
+    info = {"trained_on": [{"file": p.name, "sha256": h} for p, h in data.files],
+            "parameters": {"n_cycles": cfg.n_cycles, "margin": cfg.margin,
+                           "max_gap_s": cfg.max_gap_s, "seed": cfg.seed,
+                           "n_components": cfg.n_components,
+                           "dtw": "thesis: least Euclidean path total / path length, "
+                                  "dimensions z-scored over the dataset"},
+            "metrics": {"clusters": len(clusters), "threshold": th.value,
+                        "merge_levels": result.levels, "scipy_agrees": report["scipy_agrees"]},
+            "modules": names}
+    write_artifact(Path(out), kind=KIND, version=VERSION, arrays=arrays, info=info,
+                   extra_files=files)
+    tick(f"wrote {out}")
+    return TrainResult(Path(out), report, times)
+
+
+def load_model(folder: Path) -> MosaicModel:
+    """Load a model folder written by :func:`train_mosaic` (checked: files, version, sha256)."""
+    from services.trainer.artifact import ArtifactError
+
+    art = read_artifact(Path(folder), kind=KIND, version=VERSION)
+
+    def part(prefix: str) -> dict[str, np.ndarray]:
+        return {k[len(prefix):]: v for k, v in art.arrays.items() if k.startswith(prefix)}
+
+    try:
+        controller = MosaicController.from_arrays(part("mosaic."))
+        single = MosaicController.from_arrays(part("single."))
+        turn_rad = float(art.arrays["task.turn_rad"])
+        rate = float(art.arrays["task.turn_rate_rad_s"])
+    except (KeyError, ValueError) as exc:
+        raise ArtifactError(f"{Path(folder) / 'arrays.npz'}: {exc}") from None
+    return MosaicModel(Path(folder), art.manifest, controller, single, rate, turn_rad)
