@@ -246,6 +246,10 @@ class MosaicController:
         at most ~20 nats below the 0.1 % quantile, untrained bottles of the same task
         (b5c5, b6c3) at most ~80, a tenfold torque reaches −10³ within 0.1 s.
 
+    outside_patience : int
+        Consecutive steps that must all be outside before the controller stops (a sensor
+        glitch or a stick-slip jerk can drop every likelihood for a tick or two).
+
     Attributes
     ----------
     modules_ : list of Module
@@ -269,11 +273,13 @@ class MosaicController:
         rate_hz: float = 100.0,
         outside_quantile: float = 0.001,
         outside_margin_nats: float = 100.0,
+        outside_patience: int = 10,
     ) -> None:
         self.rf_cutoff_hz = rf_cutoff_hz
         self.rate_hz = rate_hz
         self.outside_quantile = outside_quantile
         self.outside_margin_nats = outside_margin_nats
+        self.outside_patience = outside_patience
 
     def _validate_params(self) -> None:
         for name, types in self._parameter_constraints.items():
@@ -283,6 +289,10 @@ class MosaicController:
                 raise ValueError(f"{name} must be a finite number, found {value!r}")
         if self.rate_hz <= 0:
             raise ValueError(f"rate_hz must be > 0, found {self.rate_hz!r}")
+        if isinstance(self.outside_patience, bool) or not isinstance(self.outside_patience, int) \
+                or self.outside_patience < 1:
+            raise ValueError(f"outside_patience must be an int ≥ 1, found "
+                             f"{self.outside_patience!r}")
         if not 0.0 <= self.outside_quantile <= 1.0:
             raise ValueError(f"outside_quantile must be in [0, 1], found {self.outside_quantile!r}")
         fc = self.rf_cutoff_hz
@@ -373,6 +383,7 @@ class MosaicController:
         self._check_fitted()
         self._lam: np.ndarray | None = None
         self._stopped = False
+        self._below = 0
 
     @property
     def stopped(self) -> bool:
@@ -414,7 +425,10 @@ class MosaicController:
         else:
             lam = lam + self.alpha_ * (raw - lam)
             lam /= lam.sum()
-        outside = self._stopped or not bool((ll >= self.floors_).any())
+        # A sensor glitch or a stick-slip jerk can drop every likelihood for a tick or two; the
+        # task is declared outside only after ``outside_patience`` such steps in a row.
+        self._below = 0 if bool((ll >= self.floors_).any()) else self._below + 1
+        outside = self._stopped or self._below >= self.outside_patience
         if outside:
             self._stopped = True
             return Step(np.zeros(2), lam, ll, True)
@@ -436,6 +450,7 @@ class MosaicController:
             "rate_hz": np.asarray(float(self.rate_hz)),
             "outside_quantile": np.asarray(float(self.outside_quantile)),
             "outside_margin_nats": np.asarray(float(self.outside_margin_nats)),
+            "outside_patience": np.asarray(int(self.outside_patience)),
         }
         for i, m in enumerate(self.modules_):
             out.update(m.to_arrays(f"m{i}."))
@@ -452,7 +467,8 @@ class MosaicController:
         ctl = cls(rf_cutoff_hz=None if math.isnan(fc) else fc,
                   rate_hz=float(arrays["rate_hz"]),
                   outside_quantile=float(arrays["outside_quantile"]),
-                  outside_margin_nats=float(arrays["outside_margin_nats"]))
+                  outside_margin_nats=float(arrays["outside_margin_nats"]),
+                  outside_patience=int(arrays.get("outside_patience", 1)))
         names = [str(n) for n in np.asarray(arrays["module_names"]).reshape(-1)]
         modules = [Module.from_arrays(arrays, f"m{i}.") for i in range(len(names))]
         for i, (m, n) in enumerate(zip(modules, names, strict=True)):

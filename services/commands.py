@@ -307,3 +307,39 @@ def mosaic_summary(report: dict[str, object], out: Path) -> str:
                      f", inverse K={m['inverse_components']}: {' '.join(labels)}")
     lines.append(f"model: {out} (report in {out / 'report'})")
     return "\n".join(lines)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from services.controller.bottle import CycleResult
+    from services.controller.run import RunRequest, run_request
+
+    if args.max_cycles < 1:
+        raise PbdlabError(f"--max-cycles must be ≥ 1, got {args.max_cycles}")
+    req = RunRequest(model=args.model, bottle=args.bottle, tight=args.tight,
+                     single=args.single_gmm, max_cycles=args.max_cycles, out=args.out,
+                     rrd=args.rrd, rig=args.rig, seed=args.seed, transport=_transport(args))
+
+    def show(c: CycleResult) -> None:
+        if not args.json:
+            _err(f"  cycle {c.index}: {c.ended}, turned {c.turned_rad:.2f} rad (cap "
+                 f"{c.cap_turned_rad:.2f}), peak torque {c.peak_torque_nm:.2f} N·m, peak grip "
+                 f"{c.peak_grip_n:.1f} N, dominant {c.dominant}")
+
+    if not args.json:
+        kind = "one GMM over all data" if args.single_gmm else "MOSAIC modules"
+        state = " (loosely screwed)" if req.loose else ""
+        _err(f"opening {args.bottle}{state} with {kind} from {args.model}")
+    result = run_request(req, on_cycle=show)
+    if args.json:
+        print(json.dumps(result.to_json()))
+    else:
+        verdict = "cap came off" if result.opened else "cap still on"
+        if result.outside:
+            verdict += " — stopped: the readings are outside what the model learnt"
+        print(f"{args.bottle}: {verdict} after {len(result.cycles)} cycles; peak torque "
+              f"{result.peak_torque:.2f} N·m; dominant modules by cycle: "
+              f"{', '.join(result.dominant_modules)}")
+        for path, what in ((args.out, "recording"), (args.rrd, "Rerun file")):
+            if path is not None:
+                print(f"{what}: {path}")
+    return 0 if result.opened else 1

@@ -154,6 +154,20 @@ def test_outside_trips_on_tenfold_torque_stops_and_latches_until_reset(
     assert not ctl.stopped and not ctl.step(0.0, 0.0, (0.0, 0.5), 0.0).outside
 
 
+def test_a_short_glitch_is_not_outside_but_a_lasting_one_is(
+        modules: list[Module], held_out: list[list[np.ndarray]]) -> None:
+    cycle = held_out[2][0]
+    for patience, stops in ((5, False), (1, True)):
+        ctl = MosaicController(outside_patience=patience).fit(modules)
+        steps = []
+        for t in range(1, 40):
+            s_t, s_prev = cycle[t, 0], cycle[t - 1, 0]
+            a_prev = cycle[t - 1, 1:] * (10.0 if 20 <= t < 23 else 1.0)  # three bad ticks
+            steps.append(ctl.step(s_t, s_prev, a_prev, cycle[t + 1, 0]))
+        assert any((s.log_likelihoods < ctl.floors_).all() for s in steps)
+        assert ctl.stopped is stops
+
+
 def test_training_like_cycles_are_never_outside(modules: list[Module],
                                                 held_out: list[list[np.ndarray]]) -> None:
     ctl = MosaicController().fit(modules)

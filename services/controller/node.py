@@ -20,6 +20,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
 import zenoh
 
 import schemas
@@ -105,7 +106,7 @@ class RobotNode:
         self._put("session", ev, now)
 
     def publish(self, t_s: float, *, state: schemas.RobotState, command: schemas.RobotCommand,
-                wrench: Sequence[float], responsibilities: Sequence[float],
+                wrench: Sequence[float], responsibilities: Sequence[float] | np.ndarray,
                 dominant: int) -> None:
         """One control tick's messages, stamped ``t_s`` world seconds after the anchor."""
         stamp = self._stamp(t_s)

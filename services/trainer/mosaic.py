@@ -11,7 +11,8 @@ highest mean peak torque of its cycles (b4c3's phase I in Table 4.2), the last t
 
 The model folder holds ``manifest.json`` + ``arrays.npz`` (:mod:`services.trainer.artifact`;
 ``mosaic.*`` the modular controller, ``single.*`` the baseline, ``task.*`` what the robot
-needs of the task: desired turning rate, turn per cycle) and ``report/``: ``report.json``
+needs of the task: turn per cycle, turning rate, the median displacement profile, the
+grip-to-torque ratio) and ``report/``: ``report.json``
 (``clusters``, ``threshold`` and how it was derived), ``table_4_2.md``, ``heatmap.png``
 (Fig. 4-10's order) and ``bic.png`` (Fig. 4-12).
 """
@@ -58,6 +59,7 @@ class TrainConfig:
     jobs: int = 2
     seed: int = 0
     n_components: int | None = None  # None: BIC scan per model; an int fixes every size
+    reg_covar: float = 1e-3  # added to every covariance's diagonal, normalised units
 
 
 @dataclass
@@ -79,6 +81,9 @@ class MosaicModel:
     single: MosaicController
     turn_rate_rad_s: float
     turn_rad: float
+    profile_s_rad: np.ndarray
+    grip_per_torque: float
+    rate_by_s_rad_s: np.ndarray
 
     def fresh(self, *, single: bool = False) -> MosaicController:
         """The chosen controller with its filter state reset."""
@@ -96,27 +101,55 @@ def _numbered(cycles: list[Cycle], result: ClusterResult) -> list[list[int]]:
     return sorted(result.clusters, key=lambda m: -np.mean([_peak_torque(cycles[i]) for i in m]))
 
 
-def _turn_profile(cycles: list[Cycle]) -> tuple[float, float]:
-    """Median turn per cycle (rad) and turning rate (rad/s) while the cap moved (10–90 %)."""
+def _turn_profile(cycles: list[Cycle]) -> tuple[float, float, np.ndarray]:
+    """Median turn per cycle (rad), turning rate (rad/s) while the cap moved (10–90 %), and
+    the median displacement profile from contact, rad at 100 Hz (each cycle held at its
+    last value after it ends)."""
     turns, rates = [], []
-    for c in cycles:
+    n = max(len(c.data) for c in cycles)
+    profiles = np.empty((len(cycles), n))
+    for i, c in enumerate(cycles):
         s = c.data[:, 0]
         total = float(s[-1])
         turns.append(total)
         lo, hi = np.argmax(s >= 0.1 * total), np.argmax(s >= 0.9 * total)
         if hi > lo:
             rates.append(0.8 * total / ((hi - lo) / 100.0))
-    return float(np.median(turns)), float(np.median(rates))
+        profiles[i, : len(s)] = s
+        profiles[i, len(s):] = s[-1]
+    return float(np.median(turns)), float(np.median(rates)), np.median(profiles, axis=0)
 
 
-def _fit_job(args: tuple[list[np.ndarray], str, int | None, int]) -> Module:
-    cycles, name, k, seed = args
-    return fit_module(cycles, name=name, n_components=k, random_state=seed)
+def _rate_by_displacement(cycles: list[Cycle], turn_rad: float, bins: int = 40) -> np.ndarray:
+    """Median cap velocity, rad/s, in ``bins`` equal displacement bins over [0, turn_rad]
+    (ticks where the cap moved); a bin nothing fell in takes its neighbours' value."""
+    s = np.concatenate([c.data[1:, 0] for c in cycles])
+    v = np.concatenate([np.diff(c.data[:, 0]) * 100.0 for c in cycles])
+    moving = v > 0.05
+    idx = np.clip((s[moving] / turn_rad * bins).astype(int), 0, bins - 1)
+    out = np.full(bins, np.nan)
+    for b in range(bins):
+        if (idx == b).any():
+            out[b] = np.median(v[moving][idx == b])
+    good = np.isfinite(out)
+    return np.interp(np.arange(bins), np.flatnonzero(good), out[good])
+
+
+def _grip_per_torque(cycles: list[Cycle]) -> float:
+    """Median grip-to-torque ratio, N per N·m, over the ticks above half each cycle's peak."""
+    ratios = [c.data[m, 2] / c.data[m, 1] for c in cycles
+              if (m := c.data[:, 1] > 0.5 * c.data[:, 1].max()).any()]
+    return float(np.median(np.concatenate(ratios)))
+
+
+def _fit_job(args: tuple[list[np.ndarray], str, int | None, int, float]) -> Module:
+    cycles, name, k, seed, reg = args
+    return fit_module(cycles, name=name, n_components=k, random_state=seed, reg_covar=reg)
 
 
 def _fit_all(groups: list[tuple[str, list[np.ndarray]]], cfg: TrainConfig,
              tick: Callable[[str], None]) -> list[Module]:
-    work = [(cycles, name, cfg.n_components, cfg.seed) for name, cycles in groups]
+    work = [(cycles, name, cfg.n_components, cfg.seed, cfg.reg_covar) for name, cycles in groups]
     # biggest first: the two worker processes then finish together
     order = sorted(range(len(work)), key=lambda i: -sum(len(c) for c in work[i][0]))
     out: dict[int, Module] = {}
@@ -199,7 +232,7 @@ def train_mosaic(dataset: Path, out: Path, cfg: TrainConfig | None = None, *,
     controller = MosaicController().fit(modules[:-1])
     single = MosaicController().fit(modules[-1:])
     times["fit_s"] = time.perf_counter() - t2
-    turn_rad, rate = _turn_profile(cycles)
+    turn_rad, rate, profile = _turn_profile(cycles)
 
     cluster_of = np.empty(len(cycles), dtype=int)
     for k, m in enumerate(clusters):
@@ -222,7 +255,8 @@ def train_mosaic(dataset: Path, out: Path, cfg: TrainConfig | None = None, *,
         "single_gmm": _selection_json(modules[-1]),
         "normalisation": {"dims": ["s_rad", "torque_nm", "grip_n"], "mean": mean.tolist(),
                           "std": std.tolist()},
-        "task": {"turn_rad": turn_rad, "turn_rate_rad_s": rate},
+        "task": {"turn_rad": turn_rad, "turn_rate_rad_s": rate,
+                 "grip_per_torque_n_per_nm": _grip_per_torque(cycles)},
         "n_cycles": len(cycles),
         "timings_s": times,
     }
@@ -230,6 +264,9 @@ def train_mosaic(dataset: Path, out: Path, cfg: TrainConfig | None = None, *,
     arrays.update({f"single.{k}": v for k, v in single.to_arrays().items()})
     arrays.update({"task.turn_rad": np.asarray(turn_rad),
                    "task.turn_rate_rad_s": np.asarray(rate),
+                   "task.profile_s_rad": profile,
+                   "task.rate_by_s_rad_s": _rate_by_displacement(cycles, turn_rad),
+                   "task.grip_per_torque": np.asarray(_grip_per_torque(cycles)),
                    "dtw.distance": dist,
                    "dtw.labels": np.asarray([f"{c.label}/t{c.trial}" for c in cycles])})
     curves = [(n, mod.forward_selection.candidates.tolist(),
@@ -273,6 +310,10 @@ def load_model(folder: Path) -> MosaicModel:
         single = MosaicController.from_arrays(part("single."))
         turn_rad = float(art.arrays["task.turn_rad"])
         rate = float(art.arrays["task.turn_rate_rad_s"])
+        profile = np.asarray(art.arrays["task.profile_s_rad"], dtype=float)
+        grip_ratio = float(art.arrays["task.grip_per_torque"])
+        rate_by_s = np.asarray(art.arrays["task.rate_by_s_rad_s"], dtype=float)
     except (KeyError, ValueError) as exc:
         raise ArtifactError(f"{Path(folder) / 'arrays.npz'}: {exc}") from None
-    return MosaicModel(Path(folder), art.manifest, controller, single, rate, turn_rad)
+    return MosaicModel(Path(folder), art.manifest, controller, single, rate, turn_rad, profile,
+                       grip_ratio, rate_by_s)

@@ -1,0 +1,215 @@
+"""Algorithm 2 on the simulated robot: reach, turn with MOSAIC at 100 Hz, release, repeat.
+
+Each turning tick reads the robot's sensors (cap displacement s from the wrist, torque τ
+from the F/T sensor under the bottle, grip F from the fingertips), weights the modules by
+how well each forward model predicts what was felt (Eq. 4.4, low-passed), takes the
+responsibility-weighted inverse-model command (Eq. 4.5) for the desired next displacement
+s*_{t+1} = s_t + v(s_t) / 100 Hz, with v(s) the demonstrations' median turning rate at that
+displacement (the task is time independent, §4.2.2: the same displacement asks for the same
+motion however long it took to get there), adds the compensational torque and sends it.
+The turn ends when s reaches the demonstrations' median turn per cycle (or after
+``max_turn_s``); after four cycles, and after each one from then on,
+the robot tries to lift the cap (LIFTCAP). When every forward likelihood vanishes the
+controller stops: the task is not one it learnt (§4.2.3, footnote).
+
+Compensational torque (§4.3.4): the modules command the torque the demonstrator put on the
+cap, and a human hand moves the cap at its own pace with exactly the friction torque; a
+torque-controlled wrist given that torque only keeps the cap at whatever speed it has, and
+the hand's own give slows it down until it stalls. Once the cap turns (past
+``moving_rad``), the command therefore adds a torque proportional to how far the wrist's
+rate lags behind v(s) (``lag_gain_nms``, capped at ``max_compensation_nm``); faster than
+v(s) it adds nothing, and breaking the seal is left to the modules. So that the extra torque
+does not slip, the grip rises with it by the demonstrator's own grip-to-torque ratio.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from learning.mosaic import MosaicController
+
+__all__ = ["CycleResult", "RunConfig", "RunResult", "RunTrace", "run_bottle"]
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """How a run goes: cycles, turn per cycle, rate, limits, compensation gains."""
+
+    turn_rad: float
+    rate_by_s_rad_s: np.ndarray  # demonstrated turning rate over equal bins of [0, turn_rad]
+    grip_per_torque: float = 0.0  # N of grip per N·m of compensational torque (no slip)
+    min_cycles: int = 4
+    max_cycles: int = 10
+    max_turn_s: float = 6.0
+    rate_hz: float = 100.0
+    lag_gain_nms: float = 0.2  # compensational torque per rad/s below the demonstrated rate
+    max_compensation_nm: float = 1.0
+    moving_rad: float = 0.02  # past this the cap is turning (the seal is the modules' job)
+
+    def rate_rad_s(self, s_rad: float) -> float:
+        """The demonstrated turning rate at displacement ``s_rad`` (0 past the turn)."""
+        rates = np.asarray(self.rate_by_s_rad_s, dtype=float)
+        if s_rad >= self.turn_rad:
+            return 0.0
+        centres = (np.arange(len(rates)) + 0.5) * self.turn_rad / len(rates)
+        return float(np.interp(s_rad, centres, rates))
+
+
+@dataclass(frozen=True)
+class CycleResult:
+    """One turning cycle: turned rad (wrist), peak torque N·m, mean responsibility per module."""
+
+    index: int
+    turned_rad: float
+    cap_turned_rad: float
+    peak_torque_nm: float
+    peak_grip_n: float
+    dominant: str
+    mean_responsibility: dict[str, float]
+    ticks: int
+    ended: str  # "turned", "timeout" or "outside"
+
+
+@dataclass
+class RunTrace:
+    """Per control tick (turning ticks and the rest), for plots and recordings."""
+
+    t_s: list[float] = field(default_factory=list)
+    cap_rad: list[float] = field(default_factory=list)  # accumulated (true cap angle)
+    cycle: list[int] = field(default_factory=list)
+    turning: list[bool] = field(default_factory=list)
+    torque_nm: list[float] = field(default_factory=list)
+    grip_n: list[float] = field(default_factory=list)
+    responsibilities: list[np.ndarray] = field(default_factory=list)
+
+    def add(self, t_s: float, cap_rad: float, cycle: int, turning: bool, torque_nm: float,
+            grip_n: float, lam: np.ndarray) -> None:
+        self.t_s.append(t_s)
+        self.cap_rad.append(cap_rad)
+        self.cycle.append(cycle)
+        self.turning.append(turning)
+        self.torque_nm.append(torque_nm)
+        self.grip_n.append(grip_n)
+        self.responsibilities.append(lam)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {"t_s": np.asarray(self.t_s), "cap_rad": np.asarray(self.cap_rad),
+                "cycle": np.asarray(self.cycle), "turning": np.asarray(self.turning),
+                "torque_nm": np.asarray(self.torque_nm), "grip_n": np.asarray(self.grip_n),
+                "responsibilities": np.asarray(self.responsibilities)}
+
+
+@dataclass
+class RunResult:
+    """What the run printed: whether the cap came off, cycles, peaks, dominant modules."""
+
+    bottle: str
+    opened: bool
+    cycles: list[CycleResult]
+    module_names: list[str]
+    outside: bool
+    trace: RunTrace
+
+    @property
+    def peak_torque(self) -> float:
+        return max((c.peak_torque_nm for c in self.cycles), default=0.0)
+
+    @property
+    def dominant_modules(self) -> list[str]:
+        return [c.dominant for c in self.cycles]
+
+    def to_json(self) -> dict[str, Any]:
+        return {"bottle": self.bottle, "opened": self.opened, "cycles": len(self.cycles),
+                "peak_torque": self.peak_torque, "dominant_modules": self.dominant_modules,
+                "outside": self.outside,
+                "per_cycle": [{"cycle": c.index, "turned_rad": c.turned_rad,
+                               "cap_turned_rad": c.cap_turned_rad,
+                               "peak_torque_nm": c.peak_torque_nm, "peak_grip_n": c.peak_grip_n,
+                               "dominant": c.dominant, "ended": c.ended, "ticks": c.ticks,
+                               "mean_responsibility": c.mean_responsibility}
+                              for c in self.cycles]}
+
+
+# on_tick(t_s, reading, command (τ, F), responsibilities, dominant index, mode)
+TickHook = Callable[[float, Any, tuple[float, float], np.ndarray, int, str], None]
+
+
+def _turn(world: Any, ctl: MosaicController, cfg: RunConfig, k: int, trace: RunTrace,
+          on_tick: TickHook | None) -> CycleResult:
+    """One TURNING(): MOSAIC steps until the turn is done, it times out, or it is outside."""
+    names = list(ctl.names_)
+    ctl.reset()
+    reading = world.reach()
+    cap0 = reading.cap_angle_rad
+    s_prev = reading.wrist_rad
+    a_prev = np.array([reading.torque_nm, reading.grip_n])
+    lams: list[np.ndarray] = []
+    peak_tau, peak_f, ended = 0.0, 0.0, "timeout"
+    for _ in range(int(cfg.max_turn_s * cfg.rate_hz)):
+        s_t = reading.wrist_rad
+        rate = cfg.rate_rad_s(max(s_t, 0.0))
+        step = ctl.step(s_t, s_prev, a_prev, s_t + rate / cfg.rate_hz)
+        if step.outside:
+            ended = "outside"
+            break
+        tau, grip = float(step.action[0]), float(step.action[1])
+        comp = 0.0
+        if s_t > cfg.moving_rad:  # compensational torque: the lag behind the demonstrated rate
+            omega = (s_t - s_prev) * cfg.rate_hz
+            comp = min(max(cfg.lag_gain_nms * (rate - omega), 0.0), cfg.max_compensation_nm)
+        command = (tau + comp, max(grip + cfg.grip_per_torque * comp, 0.0))
+        lams.append(step.responsibilities)
+        trace.add(reading.t_s, reading.cap_angle_rad, k, True, reading.torque_nm,
+                  reading.grip_n, step.responsibilities)
+        if on_tick is not None:
+            on_tick(reading.t_s, reading, command, step.responsibilities,
+                    int(np.argmax(step.responsibilities)), "turn")
+        # The modules see the grip their own command produced: the compensation's share is
+        # taken off, or it would be fed back and added again every tick.
+        s_prev = s_t
+        a_prev = np.array([reading.torque_nm, reading.grip_n - cfg.grip_per_torque * comp])
+        reading = world.step(*command)
+        peak_tau = max(peak_tau, reading.torque_nm)
+        peak_f = max(peak_f, reading.grip_n)
+        if reading.wrist_rad >= cfg.turn_rad:
+            ended = "turned"
+            break
+    mean = np.mean(lams, axis=0) if lams else np.zeros(len(names))
+    turned = reading.wrist_rad
+    cap_turned = reading.cap_angle_rad - cap0
+    end = world.release()
+    trace.add(end.t_s, end.cap_angle_rad, k, False, end.torque_nm, end.grip_n,
+              np.full(len(names), np.nan))
+    return CycleResult(k, float(turned), float(cap_turned), peak_tau, peak_f,
+                       names[int(np.argmax(mean))] if lams else "",
+                       {n: float(v) for n, v in zip(names, mean, strict=True)}, len(lams), ended)
+
+
+def run_bottle(world: Any, ctl: MosaicController, cfg: RunConfig, *, bottle: str = "",
+               on_tick: TickHook | None = None,
+               on_cycle: Callable[[CycleResult], None] | None = None) -> RunResult:
+    """Algorithm 2: four reach–turn–release cycles, then more until the cap lifts.
+
+    ``world`` is a :class:`services.sim.robot_world.BottleWorld` (or a hardware driver with
+    the same reach/step/release/lift contract). Stops early when the controller says the
+    task is outside what it learnt, or after ``cfg.max_cycles``.
+    """
+    trace = RunTrace()
+    cycles: list[CycleResult] = []
+    opened = outside = False
+    for k in range(1, cfg.max_cycles + 1):
+        result = _turn(world, ctl, cfg, k, trace, on_tick)
+        cycles.append(result)
+        if on_cycle is not None:
+            on_cycle(result)
+        if result.ended == "outside":
+            outside = True
+            break
+        if k >= cfg.min_cycles and world.lift():
+            opened = True
+            break
+    return RunResult(bottle, opened, cycles, list(ctl.names_), outside, trace)
