@@ -7,7 +7,7 @@ square root of the summed squared costs), so the matrix here is built from dtaid
 ``warping_path_ndim`` with ``inner_dist="euclidean"``: its C dynamic programme gives the path
 of least Euclidean total and the total itself; the path's length divides it. That C call holds
 the GIL, so pairs are shared out over worker processes (measured on 2 cores: about the time of
-``distance_matrix_fast`` on the same series, ``python -m bench.dtw_speed``).
+``distance_matrix_fast`` on the same series, ``python -m bench.train_mosaic``).
 
 Every dimension is z-scored over the whole dataset first (:func:`normalise`), so that torque
 (N·m), grip force (N) and displacement (rad) weigh alike.

@@ -63,12 +63,15 @@ def build_parser() -> argparse.ArgumentParser:
         description="Experiment service for programming robots by demonstration.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    p = sub.add_parser("demo", help="collect one simulated demonstration, record it, "
-                                    "summarise it, write a Rerun file")
+    p = sub.add_parser("demo", help="collect, align and view one simulated demonstration, "
+                                    "then learn from a reduced dataset and open a novel "
+                                    "bottle with the robot")
     p.add_argument("--out", type=Path, default=Path("pbdlab-demo"),
                    help="output folder (default ./pbdlab-demo)")
     p.add_argument("--setup", type=_setup, default="b3c2",
                    help="bottle/cap setup (default b3c2)")
+    p.add_argument("--no-robot", action="store_true",
+                   help="stop after the one demonstration; skip learning and the robot")
     _add_world(p)
     p.set_defaults(speed=0.0)
 

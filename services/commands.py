@@ -9,6 +9,7 @@ from pathlib import Path
 
 from recorder.capture import Capture, CaptureConfig, CaptureStatus
 from recorder.errors import PbdlabError
+from services.controller.bottle import CycleResult
 from services.transport import DEFAULT_HUB, TransportConfig, open_session
 
 
@@ -240,7 +241,55 @@ def cmd_demo(args: argparse.Namespace) -> int:
     view.mcap_to_rrd(aligned, aligned_rrd)
     print(f"Rerun file (aligned channels, cycles marked): {aligned_rrd}  "
           f"(open with: rerun {aligned_rrd})")
-    return 0
+    if args.no_robot:
+        return 0
+    return demo_robot(args)
+
+
+def demo_robot(args: argparse.Namespace) -> int:
+    """The demo's second half: learn from a reduced dataset, open a bottle never seen."""
+    from services.align_files import align_dataset
+    from services.collect import CollectConfig, collect_bottle
+    from services.controller.run import RunRequest, run_request
+    from services.trainer.mosaic import train_mosaic
+
+    trials = 2
+    print(f"\nLearning the skill (thesis ch. 4) from a REDUCED dataset: the 7 setups of "
+          f"Table 4.1 × {trials} trials (the thesis, and the README's figures, use 3)")
+    raw, aligned, model = args.out / "training", args.out / "training-aligned", args.out / "model"
+    collected = collect_bottle(CollectConfig(out=raw, trials=trials, speed=0.0, seed=args.seed))
+    print(collected.lines()[-1])
+    if not collected.ok:
+        return 1
+    done = align_dataset(raw, aligned, jobs=2)
+    print(done.lines()[-1])
+    if not done.ok:
+        return 1
+    trained = train_mosaic(aligned, model, progress=lambda text: print(f"  train: {text}"))
+    print(mosaic_summary(trained.report, model))
+    bottle = "b6"
+    print(f"\nThe robot opens {bottle}, a glass bottle no demonstration used "
+          f"(KUKA iiwa + three-finger hand in pybullet, MOSAIC at 100 Hz):")
+    rrd = args.out / f"robot_{bottle}.rrd"
+
+    def show(c: CycleResult) -> None:
+        print(f"  cycle {c.index}: {c.ended}, turned {c.turned_rad:.2f} rad, peak torque "
+              f"{c.peak_torque_nm:.2f} N·m, dominant {c.dominant}")
+
+    result = run_request(RunRequest(model=model, bottle=bottle, rrd=rrd,
+                                    transport=_demo_transport()), on_cycle=show)
+    verdict = "the cap came off" if result.opened else "the cap is still on"
+    print(f"{bottle}: {verdict} after {len(result.cycles)} cycles, peak torque "
+          f"{result.peak_torque:.2f} N·m")
+    print(f"Rerun file (robot run: displacement, torque and responsibilities): {rrd}  "
+          f"(open with: rerun {rrd})")
+    return 0 if result.opened else 1
+
+
+def _demo_transport() -> TransportConfig:
+    from services.transport import free_loopback_endpoint
+
+    return TransportConfig(listen=(free_loopback_endpoint(),))
 
 
 def align_summary(report: dict[str, object]) -> list[str]:
@@ -310,7 +359,6 @@ def mosaic_summary(report: dict[str, object], out: Path) -> str:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from services.controller.bottle import CycleResult
     from services.controller.run import RunRequest, run_request
 
     if args.max_cycles < 1:

@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
@@ -62,3 +63,33 @@ def procs() -> Iterator[Procs]:
     ps = Procs()
     yield ps
     ps.end_all()
+
+
+@dataclass(frozen=True)
+class TrainedMosaic:
+    """A dataset collected through the real rig and recorder, aligned, and trained on."""
+
+    raw: Path
+    aligned: Path
+    model: Path
+    train_stdout: str
+
+
+def run_cli(*args: str, timeout: float = 600) -> subprocess.CompletedProcess[str]:
+    """``pbdlab ARGS`` as a user runs it; its own process group."""
+    return subprocess.run(pbdlab_cmd(*args), capture_output=True, text=True, timeout=timeout,
+                          cwd=REPO, start_new_session=True)
+
+
+@pytest.fixture(scope="session")
+def trained_mosaic(tmp_path_factory: pytest.TempPathFactory) -> TrainedMosaic:
+    """The thesis' 21 demonstrations (7 setups × 3 trials): ``pbdlab collect``, ``align``,
+    ``train mosaic``, once per test session (about a minute)."""
+    root = tmp_path_factory.mktemp("mosaic")
+    raw, aligned, model = root / "raw", root / "aligned", root / "model"
+    for args in (("collect", "bottle", "--out", str(raw), "--speed", "max"),
+                 ("align", str(raw), "--out", str(aligned)),
+                 ("train", "mosaic", str(aligned), "--out", str(model))):
+        res = run_cli(*args)
+        assert res.returncode == 0, f"pbdlab {' '.join(args)}: {res.stderr[-2000:]}"
+    return TrainedMosaic(raw, aligned, model, res.stdout)

@@ -337,8 +337,13 @@ def test_truncated_raw_file_is_aligned_from_what_it_holds(recorded: Path, tmp_pa
     report = json.loads((tmp_path / "r.json").read_text())
     assert report["truncated_source"] is True
     assert 0 < len(report["segments"]) <= 6
-    for c in report["channels"].values():  # no end taps: one triple, no drift from taps
-        assert len(c["pulse_times_s"]) == 3
+    ref = report["channels"][report["reference"]]
+    assert len(ref["pulse_times_s"]) == 3  # the cut took the reference's end taps
+    for c in report["channels"].values():
+        # A device whose stream the recorder filed early (publishers run at full speed in
+        # their own processes) may still have its end taps; without the reference's there is
+        # no drift from taps either way.
+        assert len(c["pulse_times_s"]) in (3, 6)
         assert c["drift_ppm"] is None or c["method"] == "taps+trajectory"
 
 

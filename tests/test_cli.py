@@ -13,7 +13,8 @@ from tests.conftest import REPO, pbdlab_cmd
 
 COMMANDS = [[], ["demo"], ["sensors"], ["sensors", "rig"], ["sensors", "ft"],
             ["sensors", "mocap"], ["sensors", "tactile"], ["sensors", "kinect"], ["record"],
-            ["recover"], ["collect"], ["collect", "bottle"], ["align"], ["view"]]
+            ["recover"], ["collect"], ["collect", "bottle"], ["align"], ["view"], ["train"],
+            ["train", "mosaic"], ["run"], ["run", "bottle"]]
 
 
 def run(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:

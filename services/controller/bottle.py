@@ -49,6 +49,8 @@ class RunConfig:
     lag_gain_nms: float = 0.2  # compensational torque per rad/s below the demonstrated rate
     max_compensation_nm: float = 1.0
     moving_rad: float = 0.02  # past this the cap is turning (the seal is the modules' job)
+    max_torque_nm: float = 4.5  # the hand's limits: what it may ever be told to do
+    max_grip_n: float = 100.0
 
     def rate_rad_s(self, s_rad: float) -> float:
         """The demonstrated turning rate at displacement ``s_rad`` (0 past the turn)."""
@@ -161,7 +163,10 @@ def _turn(world: Any, ctl: MosaicController, cfg: RunConfig, k: int, trace: RunT
         if s_t > cfg.moving_rad:  # compensational torque: the lag behind the demonstrated rate
             omega = (s_t - s_prev) * cfg.rate_hz
             comp = min(max(cfg.lag_gain_nms * (rate - omega), 0.0), cfg.max_compensation_nm)
-        command = (tau + comp, max(grip + cfg.grip_per_torque * comp, 0.0))
+        # Inverse models that take a_{t-1} keep raising the command while the cap does not
+        # move (the demonstrator's "push harder"); the hand's limits bound that.
+        command = (min(tau + comp, cfg.max_torque_nm),
+                   min(max(grip + cfg.grip_per_torque * comp, 0.0), cfg.max_grip_n))
         lams.append(step.responsibilities)
         trace.add(reading.t_s, reading.cap_angle_rad, k, True, reading.torque_nm,
                   reading.grip_n, step.responsibilities)

@@ -23,7 +23,7 @@ Examples
 from __future__ import annotations
 
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from types import TracebackType
 
@@ -90,6 +90,10 @@ class WorldConfig:
         Seed of the F/T sensor noise (σ 0.05 N, 0.01 N·m).
     gui : bool
         Open the pybullet GUI instead of DIRECT mode.
+    friction_scale : float
+        Multiplies the bottle's thread torques (break-away, kinetic, re-stick): 0 is a cap
+        that is not screwed on at all, 10 one glued shut; for tests of tasks outside what a
+        model learnt.
     """
 
     bottle: str
@@ -99,6 +103,7 @@ class WorldConfig:
     physics_hz: float = 1000.0
     seed: int = 0
     gui: bool = False
+    friction_scale: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -157,6 +162,8 @@ def _substeps(config: WorldConfig) -> int:
         )
     if config.thread_rad <= 0:
         raise ValueError(f"thread_rad must be > 0 rad, found {config.thread_rad}")
+    if not config.friction_scale >= 0:
+        raise ValueError(f"friction_scale must be ≥ 0, found {config.friction_scale}")
     return int(round(ratio))
 
 
@@ -206,6 +213,10 @@ class BottleWorld:
             physicsClientId=c,
         )
         bottle = BOTTLES[self.config.bottle]
+        k = self.config.friction_scale
+        if k != 1.0:
+            bottle = replace(bottle, breakaway_nm=k * bottle.breakaway_nm,
+                             kinetic_nm=k * bottle.kinetic_nm, restick_nm=k * bottle.restick_nm)
         geometry = BottleGeometry(mouth_m=bottle.height_m)
         self._scene = build_scene(c, Path(self._tmp.name), geometry, ARM_BASE_M, BOTTLE_XY_M,
                                   TABLE_Z_M)

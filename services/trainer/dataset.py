@@ -7,9 +7,9 @@ torque about the bottle axis (N·m) and F the grip force (N), at 100 Hz.
 
 Short source dropouts leave NaN ticks in the aligned signals. A run of at most
 ``max_gap_s`` inside a cycle is bridged linearly in time (the low-pass already limits what
-can happen within it); a longer run, or one touching the cycle's first or last tick, is an
-error that names the file, the cycle, the signal and the time, because bridging it would
-invent data.
+can happen within it); one at most as long at the cycle's first or last ticks (where the
+hand is only touching the cap) is trimmed off the cycle. A longer run is an error that names
+the file, the cycle, the signal and the time, because bridging it would invent data.
 """
 
 from __future__ import annotations
@@ -63,19 +63,30 @@ class Dataset:
         return sorted({c.setup for c in self.cycles})
 
 
+def _edges(values: np.ndarray, t_s: np.ndarray, max_gap_s: float, where: str) -> slice:
+    """The ticks left once NaN runs at the cycle's ends (at most ``max_gap_s`` each) go."""
+    ok = np.flatnonzero(np.isfinite(values))
+    if len(ok) < 3:
+        raise DatasetError(f"{where}: no data in the cycle (t = {t_s[0]:.2f}–{t_s[-1]:.2f} s)")
+    lo, hi = int(ok[0]), int(ok[-1])
+    for side, span in (("start", t_s[lo] - t_s[0]), ("end", t_s[-1] - t_s[hi])):
+        if span > max_gap_s:
+            raise DatasetError(f"{where}: no data for {span:.3f} s at the cycle's {side} "
+                               f"(t = {t_s[0] if side == 'start' else t_s[hi]:.2f} s), longer "
+                               f"than the {max_gap_s:.3f} s that may be trimmed")
+    return slice(lo, hi + 1)
+
+
 def _bridge(values: np.ndarray, t_s: np.ndarray, max_gap_s: float, where: str) -> tuple[
         np.ndarray, int]:
+    """Interior NaN runs of at most ``max_gap_s`` filled linearly; the count filled."""
     bad = ~np.isfinite(values)
     if not bad.any():
         return values, 0
     idx = np.flatnonzero(bad)
-    runs = np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1)
-    for run in runs:
+    for run in np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1):
         first, last = int(run[0]), int(run[-1])
-        span = t_s[min(last + 1, len(t_s) - 1)] - t_s[max(first - 1, 0)]
-        if first == 0 or last == len(values) - 1:
-            raise DatasetError(f"{where}: no data at the cycle's {'start' if first == 0 else 'end'}"
-                               f" (t = {t_s[first]:.2f} s); the source dropped out there")
+        span = t_s[last + 1] - t_s[first - 1]
         if span > max_gap_s:
             raise DatasetError(f"{where}: NaN gap of {span:.3f} s at t = {t_s[first]:.2f} s, "
                                f"longer than the {max_gap_s:.3f} s that may be bridged")
@@ -102,10 +113,15 @@ def _file_cycles(path: Path, n_cycles: int, max_gap_s: float) -> list[Cycle]:
         t = f.t_s[inside]
         if len(t) < 3:
             raise DatasetError(f"{path.name} cycle {seg['label']}: {len(t)} ticks")
+        where = f"{path.name} cycle {seg['label']}"
+        keep = slice(0, len(t))
+        for key, name in _SIGNALS:
+            e = _edges(f.object[key][inside], t, max_gap_s, f"{where} {name}")
+            keep = slice(max(keep.start, e.start), min(keep.stop, e.stop))
+        t = t[keep]
         cols, bridged = [], 0
         for key, name in _SIGNALS:
-            v, n = _bridge(f.object[key][inside], t, max_gap_s,
-                           f"{path.name} cycle {seg['label']} {name}")
+            v, n = _bridge(f.object[key][inside][keep], t, max_gap_s, f"{where} {name}")
             cols.append(v)
             bridged += n
         cols[0] = cols[0] - cols[0][0]

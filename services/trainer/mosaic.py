@@ -275,12 +275,12 @@ def train_mosaic(dataset: Path, out: Path, cfg: TrainConfig | None = None, *,
                {"forward": mod.forward.n_components, "inverse": mod.inverse.n_components})
               for n, mod in zip(names, modules, strict=False)
               if mod.forward_selection is not None and mod.inverse_selection is not None]
+    times["total_s"] = time.perf_counter() - t0  # all but writing the folder
     files = {"report/report.json": (json.dumps(report, indent=1) + "\n").encode(),
              "report/table_4_2.md": table.encode(),
              "report/heatmap.png": heatmap_png(dist, cycles, th.value)}
     if curves:
         files["report/bic.png"] = bic_png(curves)
-    times["total_s"] = time.perf_counter() - t0
     info = {"trained_on": [{"file": p.name, "sha256": h} for p, h in data.files],
             "parameters": {"n_cycles": cfg.n_cycles, "margin": cfg.margin,
                            "max_gap_s": cfg.max_gap_s, "seed": cfg.seed,

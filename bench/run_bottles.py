@@ -1,0 +1,107 @@
+"""The robot results: the modular model and the one-GMM baseline on bottles b1, b4, b5, b6.
+
+Each run is ``python -m services.cli run bottle --model DIR --bottle B [--single-gmm] --json``
+in a fresh process (b4 loosely screwed, as the thesis tested it; b5 and b6 are novel), timed
+by wall clock. Prints per run: opened, cycles, peak torque (N·m), the dominant module of each
+cycle and the wall time; then whether the thesis' expectation holds for the modular model:
+cluster3 the most frequent dominant module on b1, cluster2 on b4. A run that fails is
+reported and the bench goes on (exit code 0: it is a measurement).
+
+``--model DIR`` takes a folder written by ``pbdlab train mosaic``; without it the 7 training
+setups × 3 trials are simulated (seed 0), aligned and trained on first (not timed).
+
+    python -m bench.run_bottles [--model DIR] [--json OUT]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+BOTTLES = ("b1", "b4", "b5", "b6")
+EXPECTED = {"b1": "cluster3", "b4": "cluster2"}  # thesis §4.4: the module that should lead
+
+
+def run_one(model: Path, bottle: str, single: bool) -> dict[str, Any]:
+    """One run's JSON result plus ``wall_s``; ``error`` instead when it printed none."""
+    cmd = [sys.executable, "-m", "services.cli", "run", "bottle", "--model", str(model),
+           "--bottle", bottle, "--json"] + (["--single-gmm"] if single else [])
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    base = {"bottle": bottle, "model": "single GMM" if single else "MOSAIC", "wall_s": wall,
+            "rc": proc.returncode}
+    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
+    if not lines:
+        tail = (proc.stderr.strip().splitlines() or ["no output"])[-1]
+        return {**base, "error": tail}
+    return {**base, **json.loads(lines[-1])}
+
+
+def expectation(r: dict[str, Any]) -> str:
+    """Whether ``EXPECTED[bottle]`` is strictly the most frequent dominant module."""
+    want = EXPECTED[r["bottle"]]
+    counts = Counter(r["dominant_modules"])
+    others = max((n for m, n in counts.items() if m != want), default=0)
+    held = counts[want] > others
+    return (f"{r['bottle']}: expected {want} to dominate; dominant counts "
+            f"{dict(sorted(counts.items()))} -> {'holds' if held else 'does NOT hold'}")
+
+
+def train_default(out: Path) -> None:
+    from services.align_files import simulate_aligned_dataset
+    from services.sim.bottle import TRAINING_SETUPS
+    from services.trainer.mosaic import TrainConfig, train_mosaic
+
+    data = out.parent / "dataset"
+    simulate_aligned_dataset(data, TRAINING_SETUPS, 3, 0, jobs=2)
+    train_mosaic(data, out, TrainConfig())
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--model", type=Path, default=None,
+                    help="model folder (default: simulate seed 0 and train one)")
+    ap.add_argument("--json", type=Path, default=None, metavar="OUT", help="write all results")
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory(prefix="pbdlab-run-bench-") as tmp:
+        model = args.model
+        if model is None:
+            model = Path(tmp) / "model"
+            t0 = time.perf_counter()
+            train_default(model)
+            print(f"model: seed 0 dataset, trained in {time.perf_counter() - t0:.0f} s "
+                  "(not measured)")
+        results = [run_one(model, b, single) for b in BOTTLES for single in (False, True)]
+    print(f"{'bottle':8} {'model':10} {'opened':6} {'cycles':>6} {'peak N·m':>8}  "
+          f"{'dominant module per cycle':34} {'wall s':>6}")
+    for r in results:
+        name = r["bottle"] + (" loose" if r["bottle"] == "b4" else "")
+        if "error" in r:
+            print(f"{name:8} {r['model']:10} FAILED (rc {r['rc']}): {r['error']}  "
+                  f"{r['wall_s']:.1f}")
+            continue
+        dom = ("single GMM, every cycle" if r["model"] == "single GMM" else
+               " ".join(m.removeprefix("cluster") for m in r["dominant_modules"]))
+        print(f"{name:8} {r['model']:10} {'yes' if r['opened'] else 'NO':6} {r['cycles']:6d} "
+              f"{r['peak_torque']:8.3f}  {dom:34} {r['wall_s']:6.1f}"
+              + ("  (stopped: outside the model)" if r["outside"] else ""))
+    print("(dominant module: the cluster number; the baseline has its one GMM only)")
+    checks = [expectation(r) for r in results
+              if r["model"] == "MOSAIC" and r["bottle"] in EXPECTED and "error" not in r]
+    for line in checks:
+        print(line)
+    if args.json is not None:
+        args.json.write_text(json.dumps({"runs": results, "expectations": checks}, indent=1))
+        print(f"wrote {args.json}")
+
+
+if __name__ == "__main__":
+    main()
