@@ -78,8 +78,9 @@ def time_training(folder: Path) -> dict[str, Any]:
             return {"wall_s": wall, "error": proc.stderr.strip().splitlines()[-1:]}
         report = json.loads((out / "report" / "report.json").read_text())
     stages = {k: float(v) for k, v in report["timings_s"].items()}
+    inside = stages.get("total_s", sum(stages.values()))  # the trainer's own clock
     return {"wall_s": wall, "stages_s": stages, "clusters": len(report["clusters"]),
-            "other_s": wall - sum(stages.values())}
+            "other_s": wall - inside}
 
 
 def main() -> None:
@@ -122,7 +123,7 @@ def main() -> None:
     else:
         stages = ", ".join(f"{k} {v:.2f}" for k, v in train["stages_s"].items())
         print(f"train mosaic (fresh process): {train['wall_s']:.1f} s wall, {train['clusters']} "
-              f"clusters; stages s: {stages}; rest (start-up, imports, clustering, writing) "
+              f"clusters; stages s: {stages}; rest (start-up, imports, writing the folder) "
               f"{train['other_s']:.2f}")
     if args.json is not None:
         args.json.write_text(json.dumps({"load_average": load, "dtw": dtw, "train": train},

@@ -209,8 +209,12 @@ class AlignedFile:
     metadata: dict[str, dict[str, str]]
 
 
-def read_aligned(path: str | os.PathLike[str]) -> AlignedFile:
-    """Read an aligned file written by :func:`write_aligned`."""
+def read_aligned(path: str | os.PathLike[str], *, series: bool = True) -> AlignedFile:
+    """Read an aligned file written by :func:`write_aligned`.
+
+    With ``series=False`` only the object-state and segment channels are decoded (about a
+    quarter of the time; what training needs), and ``series`` comes back empty.
+    """
     from mcap.reader import make_reader
 
     path = Path(path)
@@ -225,7 +229,12 @@ def read_aligned(path: str | os.PathLike[str]) -> AlignedFile:
             reader = make_reader(f)
             header = reader.get_header()
             metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-            messages = list(reader.iter_messages())
+            topics = None
+            if not series:
+                summary = reader.get_summary()
+                channels = summary.channels.values() if summary is not None else []
+                topics = [c.topic for c in channels if c.topic.endswith(("/object", "/segments"))]
+            messages = list(reader.iter_messages(topics=topics))
         except Exception as exc:
             raise RecordingReadError(f"{path}: not a readable MCAP file ({exc})") from exc
     if header.profile != PROFILE or "alignment" not in metadata:
