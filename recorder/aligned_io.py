@@ -209,10 +209,10 @@ class AlignedFile:
     metadata: dict[str, dict[str, str]]
 
 
-def read_aligned(path: str | os.PathLike[str], *, series: bool = True) -> AlignedFile:
+def read_aligned(path: str | os.PathLike[str], *, with_series: bool = True) -> AlignedFile:
     """Read an aligned file written by :func:`write_aligned`.
 
-    With ``series=False`` only the object-state and segment channels are decoded (about a
+    With ``with_series=False`` only the object-state and segment channels are decoded (about a
     quarter of the time; what training needs), and ``series`` comes back empty.
     """
     from mcap.reader import make_reader
@@ -230,7 +230,7 @@ def read_aligned(path: str | os.PathLike[str], *, series: bool = True) -> Aligne
             header = reader.get_header()
             metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
             topics = None
-            if not series:
+            if not with_series:
                 summary = reader.get_summary()
                 channels = summary.channels.values() if summary is not None else []
                 topics = [c.topic for c in channels if c.topic.endswith(("/object", "/segments"))]

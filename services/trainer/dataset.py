@@ -101,7 +101,7 @@ def _file_cycles(path: Path, n_cycles: int, max_gap_s: float) -> list[Cycle]:
     from recorder.reading import RecordingReadError
 
     try:
-        f = read_aligned(path, series=False)
+        f = read_aligned(path, with_series=False)
     except RecordingReadError as exc:
         raise DatasetError(str(exc)) from None
     if len(f.segments) < n_cycles:
