@@ -66,13 +66,18 @@ def test_collect_writes_one_raw_file_per_trial_with_nothing_lost(tmp_path):
     assert json.loads(meta["recording_stats"]["missing"]) == {}
 
 
-def test_demo_records_summarises_and_writes_a_rerun_file(tmp_path):
+def test_demo_records_learns_and_opens_a_novel_bottle(tmp_path):
     res = run("demo", "--out", str(tmp_path))
     assert res.returncode == 0, res.stderr
     assert (tmp_path / "b3c2_t1.raw.mcap").exists()
     rrd = tmp_path / "b3c2_t1.rrd"
     assert rrd.stat().st_size > 10_000
     assert "nothing lost" in res.stdout and str(rrd) in res.stdout
+    # the second half: a reduced dataset learnt, and a bottle no demonstration used opened
+    assert "REDUCED dataset" in res.stdout and "3 clusters" in res.stdout
+    assert "b6: the cap came off" in res.stdout
+    assert (tmp_path / "model" / "manifest.json").exists()
+    assert (tmp_path / "robot_b6.rrd").stat().st_size > 10_000
 
 
 def test_record_cli_prints_gaps_at_exit(tmp_path, endpoint):

@@ -16,7 +16,7 @@ from services.controller.run import RunRequest, run_request
 from services.sim.robot_world import BottleWorld, WorldConfig
 from services.trainer.mosaic import load_model
 from services.transport import TransportConfig, free_loopback_endpoint
-from tests.conftest import TrainedMosaic, run_cli
+from tests.conftest import Procs, TrainedMosaic, pbdlab_cmd, run_cli
 
 
 def _request(t: TrainedMosaic, bottle: str, **kw: object) -> RunRequest:
@@ -120,3 +120,27 @@ def test_a_damaged_model_folder_is_refused_naming_the_file(trained_mosaic: Train
     assert res.returncode == 2
     last = res.stderr.strip().splitlines()[-1]
     assert needle in last and "Traceback" not in res.stderr
+
+
+def test_pbdlab_record_records_a_run_like_any_sensor(trained_mosaic: TrainedMosaic,
+                                                     tmp_path: Path, procs: Procs) -> None:
+    import subprocess
+    import time
+
+    hub = free_loopback_endpoint()
+    out = tmp_path / "recorded.mcap"
+    rec = procs.start(pbdlab_cmd("record", "--out", str(out), "--until-stop", "--quiet",
+                                 "--listen", hub), stderr=subprocess.PIPE)
+    time.sleep(1.0)  # the recorder's subscriber is declared
+    res = run_cli("run", "bottle", "--model", str(trained_mosaic.model), "--bottle", "b1",
+                  "--json", "--connect", hub, timeout=300)
+    assert res.returncode == 0, res.stderr
+    assert rec.wait(timeout=60) == 0
+    ticks = sum(c["ticks"] for c in json.loads(res.stdout)["per_cycle"])
+    with out.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and summary.statistics is not None
+    counts = {c.topic: summary.statistics.channel_message_counts[c.id]
+              for c in summary.channels.values()}
+    assert counts["pbd/robot1/robot/state"] == ticks
+    assert counts["pbd/robot1/robot/mosaic"] == ticks
