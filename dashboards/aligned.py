@@ -18,6 +18,8 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from dashboards.rrd import StreamLogger
+
 if TYPE_CHECKING:
     from recorder.aligned_io import AlignedFile
 
@@ -47,7 +49,7 @@ _NEUTRAL_RGB = (150, 150, 150)
 _CAP_RGB = (200, 60, 60)
 _HAND_RGB = (230, 230, 230)
 # Tableau 10: distinct on the viewer's dark background; cycle k gets colour k-1 (mod 10).
-_CYCLE_RGB = (
+TABLEAU10 = (
     (31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
     (140, 86, 75), (227, 119, 194), (188, 189, 34), (23, 190, 207), (127, 127, 127),
 )
@@ -80,7 +82,7 @@ def blueprint() -> rrb.Blueprint:
 
 def cycle_color(cycle: int) -> tuple[int, int, int]:
     """The colour of cycle ``cycle`` (1-based) in every plot and in the scene."""
-    return _CYCLE_RGB[(cycle - 1) % len(_CYCLE_RGB)]
+    return TABLEAU10[(cycle - 1) % len(TABLEAU10)]
 
 
 def log_aligned(rec: rr.RecordingStream, data: AlignedFile, *, strict: bool | None = None) -> None:
@@ -103,14 +105,8 @@ def log_aligned(rec: rr.RecordingStream, data: AlignedFile, *, strict: bool | No
 
 
 @dataclass(frozen=True)
-class _Logger:
-    """One recording stream and its strictness."""
-
-    rec: rr.RecordingStream
-    strict: bool | None
-
-    def static(self, path: str, *archetypes: rr.AsComponents) -> None:
-        self.rec.log(path, *archetypes, static=True, strict=self.strict)
+class _Logger(StreamLogger):
+    """A stream logger that also sends columns on the common clock ``t``."""
 
     def columns(self, path: str, t_ns: np.ndarray, columns: rr.ComponentColumnList) -> None:
         index = [rr.TimeColumn(TIMELINE, duration=t_ns.astype("timedelta64[ns]"))]

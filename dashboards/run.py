@@ -18,6 +18,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from dashboards.aligned import cycle_color
+from dashboards.rrd import write_rrd
 
 TIME = "t"
 DISPLACEMENT = "displacement_mrad"
@@ -103,9 +104,4 @@ def log_run(rec: rr.RecordingStream, *, t_s: np.ndarray, cap_rad: np.ndarray,
 
 def write_run_rrd(path: str, title: str, **arrays: object) -> None:
     """Save a run as ``.rrd`` with :func:`blueprint` as its default layout."""
-    rec = rr.RecordingStream("pbdlab-run")
-    rec.save(path, default_blueprint=blueprint())
-    rec.send_recording_name(title)
-    log_run(rec, **arrays)  # type: ignore[arg-type]
-    rec.flush()
-    rec.disconnect()
+    write_rrd(path, "pbdlab-run", title, blueprint(), log_run, **arrays)

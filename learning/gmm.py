@@ -43,6 +43,7 @@ __all__ = [
     "DEFAULT_CANDIDATES",
     "GMM",
     "Selection",
+    "check_parameter_types",
     "check_rows",
     "select_n_components",
 ]
@@ -71,6 +72,15 @@ def check_rows(X: Any, n_features: int | None, name: str) -> np.ndarray:
         raise ValueError(f"{name}: {len(rows)} row(s) with NaN or infinity, first at row "
                          f"{rows[0]}")
     return arr
+
+
+def check_parameter_types(estimator: Any) -> None:
+    """Every hyperparameter named in ``estimator._parameter_constraints`` has one of its types
+    (never a bool standing in for a number); ``ValueError`` naming it otherwise."""
+    for name, types in estimator._parameter_constraints.items():
+        value = getattr(estimator, name)
+        if isinstance(value, bool) or not isinstance(value, types):
+            raise ValueError(f"{name} must be {types[0].__name__}, found {value!r}")
 
 
 def _check_positive_definite(cov: np.ndarray, what: str) -> np.ndarray:
@@ -157,10 +167,7 @@ class GMM:
     # ------------------------------------------------------------------ fitting
 
     def _validate_params(self) -> None:
-        for name, types in self._parameter_constraints.items():
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, types):
-                raise ValueError(f"{name} must be {types[0].__name__}, found {value!r}")
+        check_parameter_types(self)
         if self.n_components < 1 or self.max_iter < 1 or self.n_init < 1:
             raise ValueError("n_components, max_iter and n_init must be ≥ 1")
         if not self.reg_covar > 0 or not self.tol > 0:

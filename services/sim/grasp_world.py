@@ -1,0 +1,449 @@
+"""A pybullet world for testing grasps of the three-finger hand on one object (thesis §3.2.1).
+
+The object sits at the world origin with identity orientation, so the world frame *is* the
+object frame: hand poses, contact points and normals are all in the object frame, m.
+
+The hand floats free, held by a fixed constraint to the world. :meth:`GraspWorld.try_grasp`
+teleports both the hand and the constraint to the test pose (GraspIt!'s "place the hand"),
+checks for interpenetration, then closes the fingers under velocity control against a static
+(mass 0) object until each finger stalls on a contact or reaches its joint limit. A constraint
+rather than a fixed base because :meth:`GraspWorld.lift_test` must *move* the hand dynamically:
+a fixed base moved by teleporting has zero velocity, so friction cannot carry the object with
+it; a constraint driven towards a moving pivot gives the palm a real velocity.
+
+Objects (:class:`ObjectSpec`): pybullet primitives (cylinder, cuboid, sphere), meshes from
+``pybullet_data`` (already convex-decomposed by V-HACD there, so each ``o`` block becomes one
+convex hull of a compound shape), and superquadrics, meshed from their parametric surface.
+Superquadrics with ε1, ε2 ≤ 2 are convex, so the convex hull pybullet takes of a mesh is exact;
+for ε > 2 (concave, star-like) the mesh is decomposed with ``p.vhacd`` first, so the same shape
+serves the static grasp test and the dynamic lift test (a concave triangle mesh can only be
+static in Bullet).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import numpy as np
+import pybullet as p
+import pybullet_data
+
+from services.sim.robot_hand import DISTAL_RATIO, FINGERS
+from services.sim.robot_models import hand_urdf_path
+
+__all__ = [
+    "MESHES",
+    "GraspResult",
+    "GraspWorld",
+    "GraspWorldConfig",
+    "ObjectSpec",
+    "superquadric_surface",
+]
+
+# name -> (file under pybullet_data, scale): the scales of pybullet_data's own URDFs, so the
+# duck and teddy are hand-sized (8 cm, 9 cm); the mug is 9 × 13 × 10 cm with its handle.
+MESHES: dict[str, tuple[str, float]] = {
+    "duck": ("duck_vhacd.obj", 0.05),
+    "teddy": ("teddy2_VHACD_CHs.obj", 0.1),
+    "mug": ("objects/mug_col.obj", 1.0),
+}
+KINDS = ("cylinder", "cuboid", "sphere", "mesh", "superquadric")
+
+
+@dataclass(frozen=True)
+class ObjectSpec:
+    """One test object. Lengths in m, mass in kg.
+
+    ``size_m``: cylinder (radius, height) along z; cuboid (x, y, z) edge lengths; sphere
+    (radius,); superquadric (a1, a2, a3) semi-axes with ``exponents`` (ε1, ε2) as in Eq. 3.24;
+    mesh: unused, ``mesh`` names an entry of :data:`MESHES`.
+    """
+
+    kind: str
+    size_m: tuple[float, ...] = ()
+    exponents: tuple[float, float] = (1.0, 1.0)
+    mesh: str = ""
+    mass_kg: float = 0.2
+    friction: float = 1.0  # Bullet multiplies it with the pad's 1.2
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise ValueError(f"expected kind in {KINDS}, found {self.kind!r}")
+        if self.kind == "mesh" and self.mesh not in MESHES:
+            raise ValueError(f"expected mesh in {sorted(MESHES)}, found {self.mesh!r}")
+
+    @property
+    def name(self) -> str:
+        if self.kind == "mesh":
+            return self.mesh
+        dims = "x".join(f"{1000 * s:g}" for s in self.size_m)
+        if self.kind == "superquadric":
+            dims += "_e" + "_".join(f"{e:g}" for e in self.exponents)
+        return f"{self.kind}_{dims}mm"
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ObjectSpec:
+        return cls(kind=d["kind"], size_m=tuple(d["size_m"]), exponents=tuple(d["exponents"]),
+                   mesh=d["mesh"], mass_kg=d["mass_kg"], friction=d["friction"])
+
+
+@dataclass(frozen=True)
+class GraspWorldConfig:
+    """Simulation and hand-control settings (s, rad, N·m, m)."""
+
+    time_step_s: float = 1.0 / 240.0
+    open_flex_rad: float = 0.0  # Barrett-style open hand: fingers straight
+    close_speed_rad_s: float = 2.0
+    close_torque_nm: float = 1.0  # stall torque while closing onto the static object
+    stall_speed_rad_s: float = 0.05
+    stall_steps: int = 6
+    max_close_s: float = 1.5
+    contact_tol_m: float = 0.001  # a hand–object pair closer than this is a contact
+    collision_tol_m: float = 0.0005  # deeper interpenetration of the placed hand: collision
+    hold_force_n: float = 2000.0  # the hand constraint's force limit
+    # Flexion torque in the lift test: as while closing, so the object is held in the contact
+    # state the grasp was scored in (3 N·m squeezed fingertip grasps out: 14 vs 18 of 30 held).
+    grip_torque_nm: float = 1.0
+    settle_s: float = 0.3
+    lift_m: float = 0.10
+    lift_s: float = 1.0
+    hold_s: float = 1.0
+    slip_tol_m: float = 0.02  # the object may move this far in the hand frame and still pass
+
+
+@dataclass(frozen=True)
+class GraspResult:
+    """Outcome of one closing of the hand, object frame.
+
+    ``theta_rad`` is (spread, flex1, flex2, flex3); ``contact_normals`` point into the object
+    (the direction the hand pushes), unit; ``contact_forces_n`` are the normal forces, N.
+    """
+
+    hand_position_m: np.ndarray
+    hand_quat_wxyz: np.ndarray
+    theta_rad: np.ndarray
+    in_collision: bool
+    contact_points_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    contact_normals: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    contact_forces_n: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    contact_links: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+
+    @property
+    def n_fingers_in_contact(self) -> int:
+        """Fingers with at least one link (proximal, distal, pad) touching the object."""
+        return len({int(link) // 4 for link in self.contact_links if link >= 0})
+
+
+def _spow(x: np.ndarray, e: float) -> np.ndarray:
+    return np.sign(x) * np.abs(x) ** e
+
+
+def superquadric_surface(
+    a_m: tuple[float, float, float], eps: tuple[float, float], n_lat: int = 24, n_lon: int = 48
+) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices (v, 3) and triangles (t, 3) of a superquadric surface mesh.
+
+    Signed-power parametrisation x = a1 c(η)^ε1 c(ω)^ε2, y = a2 c(η)^ε1 s(ω)^ε2,
+    z = a3 s(η)^ε1, whose points satisfy Eq. 3.24 with r = 1. Poles are single vertices.
+    """
+    e1, e2 = eps
+    eta = np.linspace(-np.pi / 2, np.pi / 2, n_lat + 1)[1:-1]
+    omega = np.linspace(-np.pi, np.pi, n_lon, endpoint=False)
+    ce, se = np.cos(eta)[:, None], np.sin(eta)[:, None]
+    cw, sw = np.cos(omega)[None, :], np.sin(omega)[None, :]
+    x = a_m[0] * _spow(ce, e1) * _spow(cw, e2)
+    y = a_m[1] * _spow(ce, e1) * _spow(sw, e2)
+    z = a_m[2] * _spow(se, e1) * np.ones_like(cw)
+    ring = np.stack([x, y, z], axis=-1).reshape(-1, 3)
+    verts = np.vstack([[0.0, 0.0, -a_m[2]], ring, [0.0, 0.0, a_m[2]]])
+    rows, top = len(eta), len(verts) - 1
+    j = np.arange(n_lon)
+    jn = (j + 1) % n_lon
+    tris = [np.stack([np.zeros(n_lon, int), 1 + jn, 1 + j], axis=1)]
+    for i in range(rows - 1):
+        a, b = 1 + i * n_lon + j, 1 + i * n_lon + jn
+        c, d = a + n_lon, b + n_lon
+        tris += [np.stack([a, b, d], axis=1), np.stack([a, d, c], axis=1)]
+    last = 1 + (rows - 1) * n_lon
+    tris.append(np.stack([np.full(n_lon, top), last + j, last + jn], axis=1))
+    return verts, np.vstack(tris)
+
+
+def _read_obj_vertices(path: Path) -> np.ndarray:
+    with open(path) as f:
+        rows = [line.split()[1:4] for line in f if line.startswith("v ")]
+    return np.array(rows, dtype=float)
+
+
+def _write_obj(path: Path, verts: np.ndarray, tris: np.ndarray) -> None:
+    with open(path, "w") as f:
+        f.writelines(f"v {x:.6f} {y:.6f} {z:.6f}\n" for x, y, z in verts)
+        f.writelines(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in tris)
+
+
+def _xyzw(q_wxyz: np.ndarray) -> list[float]:
+    w, x, y, z = (float(v) for v in q_wxyz)
+    return [x, y, z, w]
+
+
+class GraspWorld:
+    """The hand and one object in a private pybullet DIRECT client; a context manager.
+
+    Example
+    -------
+    >>> with GraspWorld() as world:                       # doctest: +SKIP
+    ...     world.set_object(ObjectSpec("cylinder", (0.03, 0.15)))
+    ...     r = world.try_grasp(np.array([0.14, 0, 0]), q_wxyz, 0.0)
+    """
+
+    def __init__(self, config: GraspWorldConfig | None = None) -> None:
+        self.config = config or GraspWorldConfig()
+        self.client = p.connect(p.DIRECT)
+        self._tmp = tempfile.TemporaryDirectory(prefix="pbdlab_grasp_")
+        c = self.client
+        p.setTimeStep(self.config.time_step_s, physicsClientId=c)
+        # Sorted contact pairs: without it the solver order, and so a grasp's outcome, depends
+        # on which grasps this world tried before (it does, in 1 of 6 trials on a cylinder).
+        p.setPhysicsEngineParameter(deterministicOverlappingPairs=1, physicsClientId=c)
+        self.hand = p.loadURDF(str(hand_urdf_path()), useFixedBase=False, physicsClientId=c)
+        names = {p.getJointInfo(self.hand, j, physicsClientId=c)[1].decode(): j
+                 for j in range(p.getNumJoints(self.hand, physicsClientId=c))}
+        self._spread = [names["finger1_spread"], names["finger2_spread"]]
+        self._flex = [names[f"finger{i}_flex"] for i in FINGERS]
+        self._distal = [names[f"finger{i}_distal"] for i in FINGERS]
+        self._flex_limit = p.getJointInfo(self.hand, self._flex[0], physicsClientId=c)[9]
+        self._hold = p.createConstraint(self.hand, -1, -1, -1, p.JOINT_FIXED, [0, 0, 0],
+                                        [0, 0, 0], [0, 0, 5.0], physicsClientId=c)
+        self.spec: ObjectSpec | None = None
+        self.object = -1
+        self._shape = -1
+        self.rho_m = 1.0
+        self.frame_offset_m = np.zeros(3)
+
+    # -- lifetime ---------------------------------------------------------------------------
+    def close(self) -> None:
+        if self.client >= 0:
+            p.disconnect(self.client)
+            self.client = -1
+            self._tmp.cleanup()
+
+    def __enter__(self) -> GraspWorld:
+        return self
+
+    def __exit__(self, et: type[BaseException] | None, e: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+    # -- object -----------------------------------------------------------------------------
+    def set_object(self, spec: ObjectSpec) -> None:
+        """Replace the object by ``spec``, static at the origin (its centre there).
+
+        Sets :attr:`rho_m`, the largest distance from the centre to the surface (m), the
+        torque scale for grasp quality.
+        """
+        c = self.client
+        if self.object >= 0:
+            p.removeBody(self.object, physicsClientId=c)
+        self.spec = spec
+        self.frame_offset_m = np.zeros(3)
+        s = spec.size_m
+        if spec.kind == "cylinder":
+            self._shape = p.createCollisionShape(p.GEOM_CYLINDER, radius=s[0], height=s[1],
+                                                 physicsClientId=c)
+            self.rho_m = float(np.hypot(s[0], 0.5 * s[1]))
+        elif spec.kind == "cuboid":
+            half = [0.5 * v for v in s]
+            self._shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=c)
+            self.rho_m = float(np.linalg.norm(half))
+        elif spec.kind == "sphere":
+            self._shape = p.createCollisionShape(p.GEOM_SPHERE, radius=s[0], physicsClientId=c)
+            self.rho_m = float(s[0])
+        else:
+            path, scale, verts = self._mesh_file(spec)
+            lo, hi = verts.min(axis=0), verts.max(axis=0)
+            centre = 0.5 * (lo + hi)
+            self.frame_offset_m = centre
+            self.rho_m = float(np.max(np.linalg.norm(verts - centre, axis=1)))
+            self._shape = p.createCollisionShape(
+                p.GEOM_MESH, fileName=str(path), meshScale=[scale] * 3,
+                collisionFramePosition=(-centre).tolist(), physicsClientId=c)
+        self.object = self._make_body(mass_kg=0.0)
+
+    def _mesh_file(self, spec: ObjectSpec) -> tuple[Path, float, np.ndarray]:
+        """Mesh path, scale and scaled vertices (v, 3), m, for a mesh or superquadric."""
+        if spec.kind == "mesh":
+            rel, scale = MESHES[spec.mesh]
+            path = Path(pybullet_data.getDataPath()) / rel
+            return path, scale, scale * _read_obj_vertices(path)
+        a = (spec.size_m[0], spec.size_m[1], spec.size_m[2])
+        verts, tris = superquadric_surface(a, spec.exponents)
+        path = Path(self._tmp.name) / f"{spec.name}.obj"
+        _write_obj(path, verts, tris)
+        if max(spec.exponents) > 2.0:
+            # Concave: decompose, so it can be dynamic in the lift test (see module doc).
+            out = path.with_suffix(".vhacd.obj")
+            p.vhacd(str(path), str(out), os.devnull, resolution=200000, physicsClientId=self.client)
+            path = out
+        return path, 1.0, verts
+
+    def _make_body(self, mass_kg: float) -> int:
+        assert self.spec is not None
+        c = self.client
+        body = p.createMultiBody(mass_kg, self._shape, -1, [0, 0, 0], [0, 0, 0, 1],
+                                 physicsClientId=c)
+        p.changeDynamics(body, -1, lateralFriction=self.spec.friction, physicsClientId=c)
+        return body
+
+    def surface_distance_m(self, directions: np.ndarray, far_m: float = 1.0) -> np.ndarray:
+        """Distance (n,), m, from the centre to the outermost surface point along each unit
+        direction (n, 3); NaN where a ray misses."""
+        d = np.asarray(directions, dtype=float).reshape(-1, 3)
+        self._park()
+        hits = p.rayTestBatch((far_m * d).tolist(), np.zeros_like(d).tolist(),
+                              physicsClientId=self.client)
+        out = np.full(len(d), np.nan)
+        for i, h in enumerate(hits):
+            if h[0] == self.object:
+                out[i] = far_m * (1.0 - h[2])
+        return out
+
+    def _park(self) -> None:
+        """Move the hand out of the way of rays (it is placed anew by every grasp)."""
+        p.resetBasePositionAndOrientation(self.hand, [0, 0, 10.0], [0, 0, 0, 1],
+                                          physicsClientId=self.client)
+
+    # -- grasping ---------------------------------------------------------------------------
+    def _place(self, pos: np.ndarray, q_wxyz: np.ndarray, spread: float,
+               flex: np.ndarray) -> None:
+        c, h = self.client, self.hand
+        # Park first and refresh contacts, so no cached contact of the previous grasp warm-
+        # starts this one: each grasp's outcome depends on its own pose alone.
+        self._park()
+        p.performCollisionDetection(physicsClientId=c)
+        orn = _xyzw(q_wxyz)
+        p.resetBasePositionAndOrientation(h, pos.tolist(), orn, physicsClientId=c)
+        p.resetBaseVelocity(h, [0, 0, 0], [0, 0, 0], physicsClientId=c)
+        p.changeConstraint(self._hold, pos.tolist(), orn, maxForce=self.config.hold_force_n,
+                           physicsClientId=c)
+        for j in self._spread:
+            p.resetJointState(h, j, spread, 0.0, physicsClientId=c)
+        for jf, jd, q in zip(self._flex, self._distal, flex, strict=True):
+            p.resetJointState(h, jf, float(q), 0.0, physicsClientId=c)
+            p.resetJointState(h, jd, DISTAL_RATIO * float(q), 0.0, physicsClientId=c)
+        p.setJointMotorControlArray(h, self._spread, p.POSITION_CONTROL,
+                                    targetPositions=[spread] * 2, forces=[20.0] * 2,
+                                    physicsClientId=c)
+
+    def _drive_fingers(self, torque_nm: float) -> np.ndarray:
+        """Command closing at the configured speed with ``torque_nm``; couple the distal
+        joints; return the flexion (q, q̇) as (3, 2)."""
+        c, h = self.client, self.hand
+        states = np.array([s[:2] for s in p.getJointStates(h, self._flex, physicsClientId=c)])
+        p.setJointMotorControlArray(h, self._flex, p.VELOCITY_CONTROL,
+                                    targetVelocities=[self.config.close_speed_rad_s] * 3,
+                                    forces=[torque_nm] * 3, physicsClientId=c)
+        p.setJointMotorControlArray(h, self._distal, p.POSITION_CONTROL,
+                                    targetPositions=(DISTAL_RATIO * states[:, 0]).tolist(),
+                                    forces=[10.0] * 3, physicsClientId=c)
+        return states
+
+    def in_collision(self) -> bool:
+        """Whether the hand, as placed, penetrates the object deeper than the tolerance."""
+        pts = p.getClosestPoints(self.hand, self.object, 0.0, physicsClientId=self.client)
+        return any(pt[8] < -self.config.collision_tol_m for pt in pts)
+
+    def try_grasp(self, hand_position_m: np.ndarray, hand_quat_wxyz: np.ndarray,
+                  spread_rad: float) -> GraspResult:
+        """Place the open hand (palm frame pose in the object frame, m and wxyz), drop it if
+        it penetrates the object, else close every finger until it stalls or hits its limit.
+        """
+        if self.object < 0:
+            raise RuntimeError("call set_object first")
+        cfg, c = self.config, self.client
+        pos = np.asarray(hand_position_m, dtype=float)
+        quat = np.asarray(hand_quat_wxyz, dtype=float)
+        quat = quat / np.linalg.norm(quat)
+        self._place(pos, quat, spread_rad, np.full(3, cfg.open_flex_rad))
+        if self.in_collision():
+            return GraspResult(pos, quat, np.r_[spread_rad, np.full(3, cfg.open_flex_rad)], True)
+        p.setGravity(0, 0, 0, physicsClientId=c)
+        still = np.zeros(3, dtype=int)
+        for _ in range(int(cfg.max_close_s / cfg.time_step_s)):
+            states = self._drive_fingers(cfg.close_torque_nm)
+            at_limit = states[:, 0] >= self._flex_limit - 0.01
+            still = np.where(np.abs(states[:, 1]) < cfg.stall_speed_rad_s, still + 1, 0)
+            if np.all(at_limit | (still >= cfg.stall_steps)):
+                break
+            p.stepSimulation(physicsClientId=c)
+        flex = np.array([s[0] for s in p.getJointStates(self.hand, self._flex,
+                                                         physicsClientId=c)])
+        theta = np.r_[p.getJointState(self.hand, self._spread[0], physicsClientId=c)[0], flex]
+        return GraspResult(pos, quat, theta, False, *self._contacts())
+
+    def _contacts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        p.performCollisionDetection(physicsClientId=self.client)
+        pts = [pt for pt in p.getContactPoints(self.hand, self.object, physicsClientId=self.client)
+               if pt[8] < self.config.contact_tol_m]
+        if not pts:
+            return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros(0, dtype=int)
+        points = np.array([pt[6] for pt in pts])  # on the object (B)
+        normals = -np.array([pt[7] for pt in pts])  # normalOnB points B -> A: flip inwards
+        forces = np.array([pt[9] for pt in pts])
+        links = np.array([pt[3] for pt in pts], dtype=int)
+        return points, normals, forces, links
+
+    def lift_test(self, result: GraspResult) -> bool:
+        """Grip the object of ``result`` (made dynamic, ``spec.mass_kg``), turn gravity on
+        (−z of the object frame), raise the hand ``lift_m`` in ``lift_s`` and hold ``hold_s``;
+        True if the object stayed in the hand (moved < ``slip_tol_m`` in the hand frame and
+        still touching it)."""
+        if self.spec is None:
+            raise RuntimeError("call set_object first")
+        if result.in_collision:
+            return False
+        cfg, c, h = self.config, self.client, self.hand
+        p.removeBody(self.object, physicsClientId=c)
+        self.object = self._make_body(mass_kg=self.spec.mass_kg)
+        try:
+            self._place(result.hand_position_m, result.hand_quat_wxyz,
+                        float(result.theta_rad[0]), result.theta_rad[1:])
+            p.setGravity(0, 0, 0, physicsClientId=c)
+            steps = lambda t: int(round(t / cfg.time_step_s))  # noqa: E731
+            for _ in range(steps(cfg.settle_s)):
+                self._drive_fingers(cfg.grip_torque_nm)
+                p.stepSimulation(physicsClientId=c)
+            start = self._object_in_hand()
+            p.setGravity(0, 0, -9.81, physicsClientId=c)
+            orn = _xyzw(result.hand_quat_wxyz)
+            n_lift = steps(cfg.lift_s)
+            for k in range(n_lift + steps(cfg.hold_s)):
+                up = cfg.lift_m * min(1.0, (k + 1) / n_lift)
+                pivot = (result.hand_position_m + np.array([0.0, 0.0, up])).tolist()
+                p.changeConstraint(self._hold, pivot, orn, maxForce=cfg.hold_force_n,
+                                   physicsClientId=c)
+                self._drive_fingers(cfg.grip_torque_nm)
+                p.stepSimulation(physicsClientId=c)
+            moved = float(np.linalg.norm(self._object_in_hand() - start))
+            touching = len(p.getContactPoints(h, self.object, physicsClientId=c)) > 0
+            return moved < cfg.slip_tol_m and touching
+        finally:
+            p.setGravity(0, 0, 0, physicsClientId=c)
+            p.removeBody(self.object, physicsClientId=c)
+            self.object = self._make_body(mass_kg=0.0)
+
+    def _object_in_hand(self) -> np.ndarray:
+        """The object's centre in the palm frame, m."""
+        c = self.client
+        hp, hq = p.getBasePositionAndOrientation(self.hand, physicsClientId=c)
+        op, _ = p.getBasePositionAndOrientation(self.object, physicsClientId=c)
+        inv_p, inv_q = p.invertTransform(hp, hq)
+        local, _ = p.multiplyTransforms(inv_p, inv_q, op, [0, 0, 0, 1])
+        return np.array(local)
