@@ -146,7 +146,7 @@ class Primitive:
 
 # ---------------------------------------------------------------------- JSON
 
-_TOP_FIELDS = {"primitives", "name"}
+_TOP_FIELDS = frozenset({"name", "description", "primitives"})
 _PRIM_FIELDS = ("name", "a", "eps", "position", "quaternion_wxyz")
 
 
@@ -210,7 +210,8 @@ def parse_compound(doc: str | Mapping[str, Any]) -> list[Primitive]:
         raise ValueError(f"compound: expected a JSON object, found {type(doc).__name__}")
     unknown = sorted(set(doc) - _TOP_FIELDS)
     if unknown:
-        raise ValueError(f"{unknown[0]}: unknown field; expected primitives (and name)")
+        raise ValueError(f"{unknown[0]}: unknown field; expected primitives (and name, "
+                         "description)")
     prims = doc.get("primitives")
     if not isinstance(prims, list) or not prims:
         raise ValueError(f"primitives: expected a non-empty list, found {prims!r}")

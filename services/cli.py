@@ -171,6 +171,54 @@ def build_parser() -> argparse.ArgumentParser:
                    help="worker processes for the DTW matrix (default: up to 2)")
     t.add_argument("--seed", type=int, default=0, help="seed of the GMM fits (default 0)")
 
+    t = kind.add_parser(
+        "grasp", help="learn the grasp GMM of one object from generated grasps (thesis ch. 3)",
+        description="A GMM over (hand position, 6-D orientation, finger joints), components "
+                    "by BIC checked by 5-fold cross-validation; writes a model folder.")
+    t.add_argument("--data", type=Path, required=True, help="grasp dataset (pbdlab sim grasps)")
+    t.add_argument("--out", type=Path, required=True, help="model folder to write")
+    t.add_argument("--components", type=int, default=None,
+                   help="fix the number of Gaussians (default: BIC over 1–40)")
+    t.add_argument("--seed", type=int, default=0, help="seed of the fit (default 0)")
+
+    p = sub.add_parser("sim", help="simulate data that no demonstration gives")
+    kind = p.add_subparsers(dest="what", required=True, metavar="WHAT")
+    g = kind.add_parser(
+        "grasps", help="generate force-closure grasps of an object in pybullet (§3.2.1)",
+        description="Hand poses on a lattice around the object, palm towards its centre, "
+                    "random spread and small perturbations; the fingers close until contact; "
+                    "a grasp is kept when it is not in collision and force-closure "
+                    "(Ferrari–Canny ε > 0, friction cones linearised).")
+    what = g.add_mutually_exclusive_group(required=True)
+    what.add_argument("--object", help="cylinder, cuboid, sphere, duck, teddy, mug, or a "
+                                       "primitive of Table 3.3 (sphere1, cylinder1, box1..box5)")
+    what.add_argument("--superquadric", metavar="A1,A2,A3,E1,E2",
+                      help="a superquadric of Eq. 3.24: semi-axes in m and exponents")
+    what.add_argument("--compound", metavar="FILE|NAME",
+                      help="a compound object: a JSON file of placed primitives, or one of "
+                           "novel_object, spray_flask, bedside_table")
+    g.add_argument("--out", type=Path, required=True, help="dataset folder to write")
+    g.add_argument("--n", type=int, default=20000, help="candidate hand poses (default 20000)")
+    g.add_argument("--seed", type=int, default=0, help="seed (default 0)")
+    g.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1),
+                   help="worker processes (default: up to 2)")
+
+    p = sub.add_parser("plan", help="plan with a learnt model")
+    kind = p.add_subparsers(dest="what", required=True, metavar="WHAT")
+    g = kind.add_parser(
+        "grasp", help="plan a grasp from a starting hand pose in closed form (§3.2.3, §3.4.2)",
+        description="Keeps the pose if it lies within 1 σ of a Gaussian, else projects it "
+                    "onto the nearest component's 1-σ boundary; the fingers by GMR. With "
+                    "--object and --primitives, the primitives' models are combined and "
+                    "trimmed by the object's sigmoids (Eq. 3.29, 3.32). Prints JSON.")
+    src = g.add_mutually_exclusive_group(required=True)
+    src.add_argument("--model", type=Path, help="grasp model folder (pbdlab train grasp)")
+    src.add_argument("--object", type=Path, help="compound object JSON (needs --primitives)")
+    g.add_argument("--primitives", type=Path, default=None,
+                   help="folder of primitive model folders, one per primitive name")
+    g.add_argument("--pose", required=True, metavar="X,Y,Z,QW,QX,QY,QZ",
+                   help="starting hand pose in the object frame: position m, quaternion")
+
     p = sub.add_parser("run", help="run a learnt controller on a simulated robot")
     kind = p.add_subparsers(dest="task", required=True, metavar="TASK")
     r = kind.add_parser(

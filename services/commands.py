@@ -6,6 +6,7 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
 from recorder.capture import Capture, CaptureConfig, CaptureStatus
 from recorder.errors import PbdlabError
@@ -313,6 +314,8 @@ def align_summary(report: dict[str, object]) -> list[str]:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
+    if args.model == "grasp":
+        return train_grasp_cmd(args)
     from tqdm import tqdm
 
     from services.trainer.mosaic import TrainConfig, train_mosaic
@@ -391,3 +394,115 @@ def cmd_run(args: argparse.Namespace) -> int:
             if path is not None:
                 print(f"{what}: {path}")
     return 0 if result.opened else 1
+
+
+def train_grasp_cmd(args: argparse.Namespace) -> int:
+    from services.trainer.grasp import train_grasp
+
+    if args.components is not None and args.components < 1:
+        raise PbdlabError(f"--components must be ≥ 1, got {args.components}")
+    report = train_grasp(args.data, args.out, seed=args.seed, n_components=args.components,
+                         progress=_err)
+    sel = report.get("selection")
+    cv = "" if sel is None else (f"; 5-fold CV best K={sel['cv_best']} "
+                                 f"({'agrees' if sel['cv_agrees'] else 'differs'})")
+    print(f"{report['object_name']}: {report['training_size']} grasps, "
+          f"{report['components']} Gaussians{cv}; training mean ε "
+          f"{report['training_quality_mean']:.4f}; model: {args.out}")
+    return 0
+
+
+def _grasp_spec(args: argparse.Namespace) -> object:
+    from services.sim.grasp_catalogue import COMPOUNDS, compound_path, object_spec
+    from services.sim.grasp_world import ObjectSpec
+
+    try:
+        if args.object is not None:
+            return object_spec(args.object)
+        if args.superquadric is not None:
+            v = [float(x) for x in args.superquadric.split(",")]
+            if len(v) != 5 or not all(x > 0 for x in v):
+                raise ValueError(f"--superquadric {args.superquadric!r}: expected five positive "
+                                 f"numbers a1,a2,a3,e1,e2")
+            return ObjectSpec("superquadric", tuple(v[:3]), exponents=(v[3], v[4]))
+        from services.sim import grasp_world
+
+        path = compound_path(args.compound) if args.compound in COMPOUNDS else Path(
+            args.compound)
+        make = getattr(grasp_world, "compound_spec", None)
+        if make is None:
+            raise ValueError("compound objects are not supported by this grasp world yet")
+        return make(path)
+    except (ValueError, OSError) as exc:
+        raise PbdlabError(str(exc)) from None
+
+
+def cmd_sim(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from services.sim.grasp_data import generate, write_dataset
+
+    if args.n < 1:
+        raise PbdlabError(f"--n must be ≥ 1, got {args.n}")
+    spec = _grasp_spec(args)
+    with tqdm(total=args.n, desc="grasps", unit="pose", file=sys.stderr, disable=None) as bar:
+        def progress(done: int, total: int) -> None:
+            bar.update(done - bar.n)
+
+        ds = generate(spec, args.n, seed=args.seed, jobs=max(1, args.jobs),  # type: ignore[arg-type]
+                      progress=progress)
+    write_dataset(args.out, ds)
+    print(f"{ds.spec.name}: {ds.n_kept} force-closure grasps of {ds.n_tried} poses tried "
+          f"({ds.n_collision} in collision) in {ds.elapsed_s:.1f} s: {ds.kept_per_s:.1f} "
+          f"feasible grasps/s (the thesis: 1 per 5 s); dataset: {args.out}")
+    return 0 if ds.n_kept else 1
+
+
+def cmd_plan(args: argparse.Namespace) -> int:
+    import time
+
+    from learning.grasp import pose_to_q
+    from services.trainer.grasp import load_grasp_model, parse_pose, plan_json
+
+    position, quat = parse_pose(args.pose)
+    q = pose_to_q(position, quat)
+    planner: Any
+    if args.model is not None:
+        planner = load_grasp_model(args.model).model
+        extra: dict[str, object] = {"model": str(args.model)}
+    else:
+        planner, extra = _compound_planner(args.object, args.primitives)
+    planner.plan(q)  # the first call pays for imports and caches; time a warm one
+    t0 = time.perf_counter_ns()
+    plan = planner.plan(q)
+    elapsed_us = (time.perf_counter_ns() - t0) / 1e3
+    for key in ("primitive", "l", "feasible"):
+        if hasattr(plan, key):
+            value = getattr(plan, key)
+            extra[key] = bool(value) if key == "feasible" else (
+                float(value) if key == "l" else int(value))
+    print(json.dumps(plan_json(plan, elapsed_us, extra)))
+    return 0
+
+
+def _compound_planner(path: Path, primitives: Path | None) -> tuple[Any, dict[str, object]]:
+    from learning.superquadric import CompoundGraspModel, parse_compound
+    from services.trainer.grasp import load_grasp_model
+
+    if primitives is None:
+        raise PbdlabError("--object needs --primitives DIR (a model folder per primitive)")
+    try:
+        prims = parse_compound(json.loads(Path(path).read_text()))
+    except OSError as exc:
+        raise PbdlabError(f"{path}: {exc.strerror or exc}") from None
+    except ValueError as exc:
+        raise PbdlabError(f"{path}: {exc}") from None
+    models = {}
+    for name in sorted({p.name for p in prims}):
+        folder = primitives / name
+        if not folder.is_dir():
+            raise PbdlabError(f"{folder}: no model for primitive {name!r} (train it with "
+                              f"pbdlab train grasp)")
+        models[name] = load_grasp_model(folder).model
+    planner = CompoundGraspModel().fit(prims, models)
+    return planner, {"object": str(path), "primitives": len(prims)}

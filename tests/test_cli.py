@@ -14,7 +14,8 @@ from tests.conftest import REPO, pbdlab_cmd
 COMMANDS = [[], ["demo"], ["sensors"], ["sensors", "rig"], ["sensors", "ft"],
             ["sensors", "mocap"], ["sensors", "tactile"], ["sensors", "kinect"], ["record"],
             ["recover"], ["collect"], ["collect", "bottle"], ["align"], ["view"], ["train"],
-            ["train", "mosaic"], ["run"], ["run", "bottle"]]
+            ["train", "mosaic"], ["train", "grasp"], ["run"], ["run", "bottle"], ["sim"],
+            ["sim", "grasps"], ["plan"], ["plan", "grasp"]]
 
 
 def run(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:

@@ -1,0 +1,154 @@
+"""``pbdlab train grasp`` and ``plan grasp``: grasp GMMs as model folders (thesis ch. 3).
+
+A grasp model folder (:mod:`services.trainer.artifact`, kind ``grasp``) holds the
+:class:`learning.grasp.GraspModel` arrays, the object it was trained on, the sha256 of the
+hand URDF the grasps were generated with (a model for another hand is refused), the
+training set's size and mean Ferrari–Canny ε, and the BIC/CV curves.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from learning.grasp import GraspModel, GraspPlan, quat_to_o6
+from recorder.errors import PbdlabError
+from services.trainer.artifact import ArtifactError, read_artifact, write_artifact
+
+__all__ = ["GRASP_KIND", "GraspModelFile", "load_grasp_model", "parse_pose", "plan_json",
+           "train_grasp"]
+
+GRASP_KIND = "grasp"
+GRASP_VERSION = 1
+
+
+class PoseError(PbdlabError):
+    """A hand pose given on the command line that cannot be planned from."""
+
+
+def hand_sha256() -> str:
+    """sha256 of the hand URDF this pbdlab generates grasps with and executes them on."""
+    from services.sim.robot_models import hand_urdf_path  # no pybullet import: it prints
+
+    return hashlib.sha256(hand_urdf_path().read_bytes()).hexdigest()
+
+
+@dataclass(frozen=True, eq=False)
+class GraspModelFile:
+    """A loaded grasp model and its manifest."""
+
+    path: Path
+    manifest: dict[str, Any]
+    model: GraspModel
+
+    @property
+    def object_spec(self) -> dict[str, Any]:
+        return dict(self.manifest["object"])
+
+
+def train_grasp(data: Path, out: Path, *, seed: int = 0, n_components: int | None = None,
+                progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Fit a grasp GMM on the dataset folder ``data`` (``pbdlab sim grasps``); write ``out``."""
+    from services.sim.grasp_data import read_dataset
+
+    tick = progress or (lambda _s: None)
+    data = Path(data)
+    if not (data / "manifest.json").is_file() or not (data / "arrays.npz").is_file():
+        raise PbdlabError(f"{data}: not a grasp dataset (needs manifest.json and arrays.npz; "
+                          f"make one with pbdlab sim grasps)")
+    try:
+        ds = read_dataset(data)
+        manifest = json.loads((data / "manifest.json").read_text())
+    except (KeyError, ValueError, OSError) as exc:
+        raise PbdlabError(f"{data}: cannot read the grasp dataset ({exc})") from None
+    if manifest.get("hand_urdf_sha256") != hand_sha256():
+        raise PbdlabError(f"{data}: generated for another hand (hand URDF sha256 differs)")
+    if ds.n_kept < 20:
+        raise PbdlabError(f"{data}: {ds.n_kept} force-closure grasps; too few to learn from")
+    tick(f"read {ds.n_kept} grasps of {ds.spec.name}")
+    t0 = time.perf_counter()
+    X = np.column_stack([ds.h_m, quat_to_o6(ds.quat_wxyz), ds.theta_rad])
+    model = GraspModel(n_components, random_state=seed).fit(X)
+    fit_s = time.perf_counter() - t0
+    tick(f"fitted K={model.n_components_} in {fit_s:.1f} s")
+    sel = model.selection_
+    report: dict[str, Any] = {
+        "object": ds.spec.to_dict(), "object_name": ds.spec.name,
+        "training_size": ds.n_kept, "components": model.n_components_,
+        "training_quality_mean": float(np.mean(ds.epsilon)),
+        "fit_s": fit_s,
+    }
+    if sel is not None:
+        report["selection"] = {"candidates": sel.candidates.tolist(), "bic": sel.bic.tolist(),
+                               "cv_mean_loglik": sel.cv_mean.tolist(),
+                               "bic_choice": sel.n_components, "cv_best": sel.cv_best,
+                               "cv_agrees": sel.cv_agrees}
+    data_sha = hashlib.sha256((data / "arrays.npz").read_bytes()).hexdigest()
+    info = {"trained_on": [{"file": str(data / "arrays.npz"), "sha256": data_sha}],
+            "object": ds.spec.to_dict(), "hand_urdf_sha256": hand_sha256(),
+            "parameters": {"seed": seed, "n_components": n_components},
+            "metrics": {k: v for k, v in report.items() if k != "selection"}}
+    write_artifact(Path(out), kind=GRASP_KIND, version=GRASP_VERSION,
+                   arrays=model.to_arrays(), info=info,
+                   extra_files={"report.json": (json.dumps(report, indent=1) + "\n").encode()})
+    tick(f"wrote {out}")
+    return report
+
+
+def load_grasp_model(folder: Path) -> GraspModelFile:
+    """Load a grasp model folder; refuse one made for another hand, naming the file."""
+    art = read_artifact(Path(folder), kind=GRASP_KIND, version=GRASP_VERSION)
+    if art.manifest.get("hand_urdf_sha256") != hand_sha256():
+        raise ArtifactError(f"{Path(folder) / 'manifest.json'}: trained for another hand (hand "
+                            f"URDF sha256 differs from this pbdlab's)")
+    try:
+        model = GraspModel.from_arrays(art.arrays)
+    except (KeyError, ValueError) as exc:
+        raise ArtifactError(f"{Path(folder) / 'arrays.npz'}: {exc}") from None
+    return GraspModelFile(Path(folder), art.manifest, model)
+
+
+def parse_pose(text: str) -> tuple[np.ndarray, np.ndarray]:
+    """``x,y,z,qw,qx,qy,qz`` (m, unit quaternion) → position (3,), quaternion (4,).
+
+    A quaternion that is not unit is normalised; one of norm below 1e-6 is refused, as are
+    NaN, infinities and anything that is not seven numbers.
+    """
+    parts = [p.strip() for p in text.split(",")]
+    if len(parts) != 7:
+        raise PoseError(f"pose {text!r}: expected 7 numbers x,y,z,qw,qx,qy,qz, found {len(parts)}")
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        raise PoseError(f"pose {text!r}: not all numbers") from None
+    names = ("x", "y", "z", "qw", "qx", "qy", "qz")
+    bad = [n for n, v in zip(names, values, strict=True) if not math.isfinite(v)]
+    if bad:
+        raise PoseError(f"pose {text!r}: {', '.join(bad)} not finite")
+    q = np.asarray(values[3:])
+    norm = float(np.linalg.norm(q))
+    if norm < 1e-6:
+        raise PoseError(f"pose {text!r}: quaternion of norm {norm:.1e} has no orientation")
+    return np.asarray(values[:3]), q / norm
+
+
+def plan_json(plan: GraspPlan, elapsed_us: float, extra: Mapping[str, Any] | None = None
+              ) -> dict[str, Any]:
+    """The planned grasp as the JSON ``pbdlab plan grasp`` prints."""
+    out = {"position_m": plan.position.tolist(),
+           "quaternion_wxyz": plan.quaternion_wxyz.tolist(),
+           "finger_joints_rad": plan.theta.tolist(),
+           "finger_joint_names": ["spread", "flex1", "flex2", "flex3"][: len(plan.theta)],
+           "membership": float(plan.membership), "projected": bool(plan.projected),
+           "component": int(plan.component), "mahalanobis": float(plan.mahalanobis),
+           "plan_us": elapsed_us}
+    out.update(extra or {})
+    return out

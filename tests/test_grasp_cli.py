@@ -1,0 +1,114 @@
+"""pbdlab sim grasps, train grasp and plan grasp as a user runs them."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from services.sim.grasp_catalogue import compound_path
+from tests.conftest import run_cli
+
+
+@dataclass(frozen=True)
+class Models:
+    root: Path
+    cylinder: Path  # model folder
+    primitives: Path  # folder of primitive model folders (cylinder1, sphere)
+    compound: Path  # a sphere on a cylinder, as the thesis' novel object but with a 5 cm ball
+
+
+@pytest.fixture(scope="module")
+def models(tmp_path_factory: pytest.TempPathFactory) -> Models:
+    root = tmp_path_factory.mktemp("grasp")
+    prims = root / "primitives"
+    for name, n in (("cylinder1", "2500"), ("sphere", "400")):
+        data = root / f"{name}.data"
+        res = run_cli("sim", "grasps", "--object", name, "--out", str(data), "--n", n,
+                      "--seed", "3", timeout=300)
+        assert res.returncode == 0, res.stderr
+        assert "feasible grasps/s" in res.stdout
+        res = run_cli("train", "grasp", "--data", str(data), "--out", str(prims / name),
+                      "--components", "4", timeout=300)
+        assert res.returncode == 0, res.stderr
+    doc = json.loads(compound_path("novel_object").read_text())
+    ball = next(p for p in doc["primitives"] if p["name"] == "sphere1")
+    ball.update(name="sphere", a=[0.05, 0.05, 0.05], position=[0.0, 0.0, 0.075 + 0.04])
+    compound = root / "ball_on_cylinder.json"
+    compound.write_text(json.dumps(doc))
+    return Models(root, prims / "cylinder1", prims, compound)
+
+
+def _plan(*args: str) -> tuple[int, dict | str]:
+    res = run_cli("plan", "grasp", *args, timeout=120)
+    if res.returncode == 0:
+        return 0, json.loads(res.stdout)
+    return res.returncode, res.stderr.strip().splitlines()[-1]
+
+
+def test_plan_prints_the_grasp_as_json(models: Models) -> None:
+    code, out = _plan("--model", str(models.cylinder), "--pose", "0.25,0,0.02,1,0,0,0")
+    assert code == 0 and isinstance(out, dict)
+    assert len(out["position_m"]) == 3 and len(out["finger_joints_rad"]) == 4
+    assert math.isclose(float(np.linalg.norm(out["quaternion_wxyz"])), 1.0, rel_tol=1e-9)
+    assert out["projected"] is True  # 25 cm away: outside every Gaussian's 1 σ
+    assert out["mahalanobis"] > 1.0 and out["plan_us"] > 0
+
+
+def test_a_non_unit_quaternion_is_normalised(models: Models) -> None:
+    _, unit = _plan("--model", str(models.cylinder), "--pose", "0.1,0.05,0,0.6,0,0.8,0")
+    _, scaled = _plan("--model", str(models.cylinder), "--pose", "0.1,0.05,0,1.2,0,1.6,0")
+    assert isinstance(unit, dict) and isinstance(scaled, dict)
+    assert np.allclose(unit["position_m"], scaled["position_m"])
+    assert np.allclose(unit["finger_joints_rad"], scaled["finger_joints_rad"])
+
+
+@pytest.mark.parametrize(("pose", "needle"), [
+    ("0.1,nan,0,1,0,0,0", "y not finite"),
+    ("0.1,0,0,0,0,0,1e-9", "has no orientation"),
+    ("0.1,0,0,1,0,0", "expected 7 numbers"),
+])
+def test_bad_poses_are_refused_naming_what_is_wrong(models: Models, pose: str,
+                                                    needle: str) -> None:
+    code, line = _plan("--model", str(models.cylinder), "--pose", pose)
+    assert code == 2 and isinstance(line, str) and needle in line
+
+
+def test_a_model_for_another_hand_is_refused(models: Models, tmp_path: Path) -> None:
+    import shutil
+
+    other = tmp_path / "other"
+    shutil.copytree(models.cylinder, other)
+    manifest = json.loads((other / "manifest.json").read_text())
+    manifest["hand_urdf_sha256"] = "0" * 64
+    (other / "manifest.json").write_text(json.dumps(manifest))
+    code, line = _plan("--model", str(other), "--pose", "0.2,0,0,1,0,0,0")
+    assert code == 2 and isinstance(line, str) and "trained for another hand" in line
+
+
+def test_a_novel_object_is_planned_from_its_primitives(models: Models) -> None:
+    code, out = _plan("--object", str(models.compound), "--primitives",
+                      str(models.primitives), "--pose", "0.3,0.1,0.1,1,0,0,0")
+    assert code == 0 and isinstance(out, dict)
+    assert out["primitives"] == 2 and out["feasible"] is True
+    assert out["primitive"] in (0, 1)
+
+
+def test_an_object_file_with_a_negative_size_is_refused(models: Models, tmp_path: Path) -> None:
+    doc = json.loads(models.compound.read_text())
+    doc["primitives"][1]["a"][0] = -0.05
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(doc))
+    code, line = _plan("--object", str(bad), "--primitives", str(models.primitives),
+                       "--pose", "0.3,0,0,1,0,0,0")
+    assert code == 2 and isinstance(line, str)
+    assert "bad.json" in line and "primitives[1].a[0]" in line
+
+
+def test_training_on_a_folder_that_is_not_a_dataset_is_refused(tmp_path: Path) -> None:
+    res = run_cli("train", "grasp", "--data", str(tmp_path), "--out", str(tmp_path / "m"))
+    assert res.returncode == 2 and "not a grasp dataset" in res.stderr.strip().splitlines()[-1]
