@@ -13,7 +13,10 @@ it; a constraint driven towards a moving pivot gives the palm a real velocity.
 
 Objects (:class:`ObjectSpec`): pybullet primitives (cylinder, cuboid, sphere), meshes from
 ``pybullet_data`` (already convex-decomposed by V-HACD there, so each ``o`` block becomes one
-convex hull of a compound shape), and superquadrics, meshed from their parametric surface.
+convex hull of a compound shape), superquadrics, meshed from their parametric surface, and
+compound objects (§3.4): placed superquadric primitives as one body of several collision
+shapes (boxes, cylinders and spheres as Bullet's own shapes, other superquadrics as meshes),
+built from a compound JSON file by :func:`compound_spec`.
 Superquadrics with ε1, ε2 ≤ 2 are convex, so the convex hull pybullet takes of a mesh is exact;
 for ε > 2 (concave, star-like) the mesh is decomposed with ``p.vhacd`` first, so the same shape
 serves the static grasp test and the dynamic lift test (a concave triangle mesh can only be
@@ -24,6 +27,7 @@ from __future__ import annotations
 
 import os
 import tempfile
+from collections.abc import Collection, Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from types import TracebackType
@@ -42,6 +46,8 @@ __all__ = [
     "GraspWorld",
     "GraspWorldConfig",
     "ObjectSpec",
+    "Part",
+    "compound_spec",
     "superquadric_surface",
 ]
 
@@ -52,7 +58,58 @@ MESHES: dict[str, tuple[str, float]] = {
     "teddy": ("teddy2_VHACD_CHs.obj", 0.1),
     "mug": ("objects/mug_col.obj", 1.0),
 }
-KINDS = ("cylinder", "cuboid", "sphere", "mesh", "superquadric")
+KINDS = ("cylinder", "cuboid", "sphere", "mesh", "superquadric", "compound")
+PART_KINDS = ("cylinder", "cuboid", "sphere", "superquadric")
+# A primitive's exponents within this of a Bullet shape's are built as that shape (§3.4.1:
+# box (0.1, 0.1), cylinder (0.1, 1), sphere (1, 1)); the box and cylinder are then exact
+# where the superquadric only approximates them.
+_EPS_TOL = 0.05
+_FLAT_EPS = 0.2
+
+
+@dataclass(frozen=True)
+class Part:
+    """One primitive of a compound object, placed in the compound's frame.
+
+    ``kind`` and ``size_m`` as in :class:`ObjectSpec` (cylinder (radius, height) along the
+    part's z, cuboid edge lengths, sphere (radius,), superquadric semi-axes); ``exponents``
+    (ε1, ε2) of the superquadric it stands for; ``position_m`` (3,), m, ``quat_wxyz`` (4,):
+    the part frame in the compound frame; ``name``: the primitive (and its model's) name.
+    """
+
+    name: str
+    kind: str
+    size_m: tuple[float, ...]
+    exponents: tuple[float, float]
+    position_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    quat_wxyz: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        if self.kind not in PART_KINDS:
+            raise ValueError(f"part {self.name!r}: expected kind in {PART_KINDS}, found "
+                             f"{self.kind!r}")
+        if self.kind == "superquadric" and max(self.exponents) > 2.0:
+            # Concave: it would need V-HACD into several hulls, not one shape of the array.
+            raise ValueError(f"part {self.name!r}: concave superquadric (ε > 2) not supported "
+                             f"in a compound, found exponents {self.exponents}")
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> Part:
+        return cls(name=d["name"], kind=d["kind"], size_m=tuple(d["size_m"]),
+                   exponents=(float(d["exponents"][0]), float(d["exponents"][1])),
+                   position_m=tuple(d["position_m"]),  # type: ignore[arg-type]
+                   quat_wxyz=tuple(d["quat_wxyz"]))  # type: ignore[arg-type]
+
+    @property
+    def semi_axes_m(self) -> tuple[float, float, float]:
+        s = self.size_m
+        if self.kind == "cylinder":
+            return (s[0], s[0], 0.5 * s[1])
+        if self.kind == "cuboid":
+            return (0.5 * s[0], 0.5 * s[1], 0.5 * s[2])
+        if self.kind == "sphere":
+            return (s[0], s[0], s[0])
+        return (s[0], s[1], s[2])
 
 
 @dataclass(frozen=True)
@@ -61,7 +118,8 @@ class ObjectSpec:
 
     ``size_m``: cylinder (radius, height) along z; cuboid (x, y, z) edge lengths; sphere
     (radius,); superquadric (a1, a2, a3) semi-axes with ``exponents`` (ε1, ε2) as in Eq. 3.24;
-    mesh: unused, ``mesh`` names an entry of :data:`MESHES`.
+    mesh: unused, ``mesh`` names an entry of :data:`MESHES`; compound: unused, ``parts`` holds
+    the placed primitives (make one with :func:`compound_spec`).
     """
 
     kind: str
@@ -70,29 +128,93 @@ class ObjectSpec:
     mesh: str = ""
     mass_kg: float = 0.2
     friction: float = 1.0  # Bullet multiplies it with the pad's 1.2
+    parts: tuple[Part, ...] = ()
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
             raise ValueError(f"expected kind in {KINDS}, found {self.kind!r}")
         if self.kind == "mesh" and self.mesh not in MESHES:
             raise ValueError(f"expected mesh in {sorted(MESHES)}, found {self.mesh!r}")
+        if (self.kind == "compound") != bool(self.parts):
+            raise ValueError(f"expected parts exactly for kind 'compound', found kind "
+                             f"{self.kind!r} with {len(self.parts)} part(s)")
 
     @property
     def name(self) -> str:
         if self.kind == "mesh":
             return self.mesh
+        if self.kind == "compound":
+            counts: dict[str, int] = {}
+            for part in self.parts:
+                counts[part.name] = counts.get(part.name, 0) + 1
+            return "compound_" + "_".join(f"{n}{k}" if n > 1 else k for k, n in counts.items())
         dims = "x".join(f"{1000 * s:g}" for s in self.size_m)
         if self.kind == "superquadric":
             dims += "_e" + "_".join(f"{e:g}" for e in self.exponents)
         return f"{self.kind}_{dims}mm"
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        out = asdict(self)
+        if not self.parts:
+            del out["parts"]  # manifests of simple objects read as before
+        return out
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> ObjectSpec:
         return cls(kind=d["kind"], size_m=tuple(d["size_m"]), exponents=tuple(d["exponents"]),
-                   mesh=d["mesh"], mass_kg=d["mass_kg"], friction=d["friction"])
+                   mesh=d["mesh"], mass_kg=d["mass_kg"], friction=d["friction"],
+                   parts=tuple(Part.from_dict(p) for p in d.get("parts", ())))
+
+
+def _part_kind(a: np.ndarray, eps: np.ndarray) -> str:
+    e1, e2 = float(eps[0]), float(eps[1])
+    if e1 <= _FLAT_EPS and e2 <= _FLAT_EPS:
+        return "cuboid"
+    if e1 <= _FLAT_EPS and abs(e2 - 1.0) < _EPS_TOL and np.isclose(a[0], a[1], rtol=1e-6):
+        return "cylinder"
+    if abs(e1 - 1.0) < _EPS_TOL and abs(e2 - 1.0) < _EPS_TOL and np.allclose(a, a[0], rtol=1e-6):
+        return "sphere"
+    return "superquadric"
+
+
+def compound_spec(doc: str | Path | Mapping[str, Any], *, names: Collection[str] | None = None,
+                  mass_kg: float = 0.2, friction: float = 1.0) -> ObjectSpec:
+    """The compound object of a JSON file (path), JSON text or parsed dict (format of
+    :func:`learning.superquadric.parse_compound`) as an :class:`ObjectSpec`.
+
+    Each primitive's ``name`` must be one of ``names`` (default: the primitives of
+    :mod:`services.sim.grasp_catalogue`, whose models a compound planner uses); a bad field
+    raises ``ValueError`` naming it, e.g. ``primitives[1].a[2]: expected a positive number``.
+    """
+    from learning.superquadric import parse_compound
+
+    if isinstance(doc, Path):
+        where = str(doc)
+        text: str | Mapping[str, Any] = doc.read_text()
+    else:
+        where, text = "compound", doc
+    try:
+        prims = parse_compound(text)
+    except ValueError as exc:
+        raise ValueError(f"{where}: {exc}") from None
+    if names is None:
+        from services.sim.grasp_catalogue import PRIMITIVES
+
+        names = PRIMITIVES
+    parts = []
+    for i, prim in enumerate(prims):
+        if prim.name not in names:
+            raise ValueError(f"{where}: primitives[{i}].name: unknown primitive {prim.name!r}; "
+                             f"expected one of {', '.join(sorted(names))}")
+        a = prim.a
+        kind = _part_kind(a, prim.eps)
+        size = {"cuboid": tuple(2.0 * a), "cylinder": (a[0], 2.0 * a[2]), "sphere": (a[0],),
+                "superquadric": tuple(a)}[kind]
+        parts.append(Part(prim.name, kind, tuple(float(v) for v in size),
+                          (float(prim.eps[0]), float(prim.eps[1])),
+                          tuple(float(v) for v in prim.position),  # type: ignore[arg-type]
+                          tuple(float(v) for v in prim.quaternion_wxyz)))  # type: ignore[arg-type]
+    return ObjectSpec("compound", mass_kg=mass_kg, friction=friction, parts=tuple(parts))
 
 
 @dataclass(frozen=True)
@@ -189,6 +311,15 @@ def _write_obj(path: Path, verts: np.ndarray, tris: np.ndarray) -> None:
         f.writelines(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in tris)
 
 
+def _compound_com(parts: tuple[Part, ...]) -> np.ndarray:
+    """Centre of mass (3,), m, of uniform-density parts, each weighted by its bounding-box
+    volume (the lift test needs only a plausible mass distribution)."""
+    vol = np.array([np.prod(part.semi_axes_m) for part in parts])
+    pos = np.array([part.position_m for part in parts])
+    out: np.ndarray = (vol[:, None] * pos).sum(axis=0) / vol.sum()
+    return out
+
+
 def _xyzw(q_wxyz: np.ndarray) -> list[float]:
     w, x, y, z = (float(v) for v in q_wxyz)
     return [x, y, z, w]
@@ -266,6 +397,8 @@ class GraspWorld:
         elif spec.kind == "sphere":
             self._shape = p.createCollisionShape(p.GEOM_SPHERE, radius=s[0], physicsClientId=c)
             self.rho_m = float(s[0])
+        elif spec.kind == "compound":
+            self._shape, self.rho_m = self._compound_shape(spec.parts)
         else:
             path, scale, verts = self._mesh_file(spec)
             lo, hi = verts.min(axis=0), verts.max(axis=0)
@@ -294,11 +427,48 @@ class GraspWorld:
             path = out
         return path, 1.0, verts
 
+    def _compound_shape(self, parts: tuple[Part, ...]) -> tuple[int, float]:
+        """One collision shape array of the parts and ρ, m (from the superquadric surfaces,
+        which for the flat exponents of boxes reach their corners to within a mm)."""
+        kw: dict[str, list[Any]] = {k: [] for k in (
+            "shapeTypes", "radii", "halfExtents", "lengths", "fileNames", "meshScales",
+            "collisionFramePositions", "collisionFrameOrientations")}
+        rho = 0.0
+        for i, part in enumerate(parts):
+            s = part.size_m
+            shape, radius, half, length, fname = p.GEOM_BOX, 0.0, [0.0] * 3, 0.0, ""
+            if part.kind == "cuboid":
+                half = [0.5 * v for v in s]
+            elif part.kind == "cylinder":
+                shape, radius, length = p.GEOM_CYLINDER, s[0], s[1]
+            elif part.kind == "sphere":
+                shape, radius = p.GEOM_SPHERE, s[0]
+            else:
+                verts, tris = superquadric_surface(part.semi_axes_m, part.exponents)
+                path = Path(self._tmp.name) / f"part{i}_{part.name}.obj"
+                _write_obj(path, verts, tris)
+                shape, fname = p.GEOM_MESH, str(path)
+            for key, value in (("shapeTypes", shape), ("radii", radius), ("halfExtents", half),
+                               ("lengths", length), ("fileNames", fname),
+                               ("meshScales", [1.0, 1.0, 1.0]),
+                               ("collisionFramePositions", list(part.position_m)),
+                               ("collisionFrameOrientations", _xyzw(np.array(part.quat_wxyz)))):
+                kw[key].append(value)
+            verts, _ = superquadric_surface(part.semi_axes_m, part.exponents, 12, 24)
+            r = np.array(p.getMatrixFromQuaternion(_xyzw(np.array(part.quat_wxyz)))).reshape(3, 3)
+            placed = verts @ r.T + np.asarray(part.position_m)
+            rho = max(rho, float(np.max(np.linalg.norm(placed, axis=1))))
+        shape_id = p.createCollisionShapeArray(physicsClientId=self.client, **kw)
+        return shape_id, rho
+
     def _make_body(self, mass_kg: float) -> int:
         assert self.spec is not None
         c = self.client
+        com = [0.0, 0.0, 0.0]
+        if self.spec.kind == "compound" and mass_kg > 0:
+            com = _compound_com(self.spec.parts).tolist()
         body = p.createMultiBody(mass_kg, self._shape, -1, [0, 0, 0], [0, 0, 0, 1],
-                                 physicsClientId=c)
+                                 baseInertialFramePosition=com, physicsClientId=c)
         p.changeDynamics(body, -1, lateralFriction=self.spec.friction, physicsClientId=c)
         return body
 
