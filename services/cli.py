@@ -219,6 +219,23 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--pose", required=True, metavar="X,Y,Z,QW,QX,QY,QZ",
                    help="starting hand pose in the object frame: position m, quaternion")
 
+    p = sub.add_parser("bench", help="measure a learnt model on its task")
+    kind = p.add_subparsers(dest="what", required=True, metavar="WHAT")
+    b = kind.add_parser(
+        "grasp", help="plan grasps from random starting poses and execute them (Table 3.1)",
+        description="Draws starting hand poses 3–50 cm from the object's surface with random "
+                    "orientation (§3.3), plans each in closed form, executes each in pybullet "
+                    "(fingers close until contact), and prints the row of Table 3.1: training "
+                    "size, components, force-closure found, training and result quality, "
+                    "planning time; plus the lift test (10 cm, held 1 s).")
+    b.add_argument("--model", type=Path, required=True, help="grasp model folder")
+    b.add_argument("--queries", type=int, default=3000, help="starting poses (default 3000)")
+    b.add_argument("--seed", type=int, default=0, help="seed of the poses (default 0)")
+    b.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1),
+                   help="worker processes executing the grasps (default: up to 2)")
+    b.add_argument("--no-lift", action="store_true", help="skip the lift test")
+    b.add_argument("--json", action="store_true", help="print the row as one JSON object")
+
     p = sub.add_parser("run", help="run a learnt controller on a simulated robot")
     kind = p.add_subparsers(dest="task", required=True, metavar="TASK")
     r = kind.add_parser(

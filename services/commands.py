@@ -506,3 +506,41 @@ def _compound_planner(path: Path, primitives: Path | None) -> tuple[Any, dict[st
         models[name] = load_grasp_model(folder).model
     planner = CompoundGraspModel().fit(prims, models)
     return planner, {"object": str(path), "primitives": len(prims)}
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from services.sim.grasp_exec import bench_plans
+    from services.sim.grasp_world import ObjectSpec
+    from services.trainer.grasp import load_grasp_model
+
+    if args.queries < 1:
+        raise PbdlabError(f"--queries must be ≥ 1, got {args.queries}")
+    loaded = load_grasp_model(args.model)
+    metrics = loaded.manifest.get("metrics", {})
+    spec = ObjectSpec.from_dict(loaded.object_spec)
+    row = bench_plans(spec, loaded.model, args.queries, seed=args.seed, jobs=max(1, args.jobs),
+                      lift=not args.no_lift, training_size=metrics.get("training_size"),
+                      training_epsilon_mean=metrics.get("training_quality_mean"))
+    if args.json:
+        print(json.dumps(row))
+        return 0
+    print("\n".join(grasp_row_lines(row)))
+    return 0
+
+
+def grasp_row_lines(row: dict[str, Any]) -> list[str]:
+    """A bench row in the layout of thesis Table 3.1 (one line per row of the table)."""
+    def pct(x: float | None) -> str:
+        return "—" if x is None else f"{100 * x:.1f} %"
+
+    return [f"object: {row['object']} ({row['queries']} starting poses, "
+            f"{pct(row['projected_rate'])} projected)",
+            f"  Number of training data          {row['training_size']}",
+            f"  Average grasp quality (train)    {row['training_epsilon_mean']:.4f}",
+            f"  Number of Gaussians              {row['components']}",
+            f"  Force-closure grasp found        {pct(row['force_closure_rate'])}",
+            f"  Lifted 10 cm and held 1 s        {pct(row['lift_rate'])}",
+            f"  Average grasp quality (result)   {row['result_epsilon_mean']:.4f}",
+            f"  Mean of computation time         {row['plan_us_mean'] / 1e3:.4f} ms "
+            f"(median {row['plan_us_median']:.1f} µs, p99 {row['plan_us_p99']:.1f} µs)",
+            f"  Variance                         {row['plan_us_var'] / 1e6:.6f} ms²"]

@@ -15,7 +15,7 @@ COMMANDS = [[], ["demo"], ["sensors"], ["sensors", "rig"], ["sensors", "ft"],
             ["sensors", "mocap"], ["sensors", "tactile"], ["sensors", "kinect"], ["record"],
             ["recover"], ["collect"], ["collect", "bottle"], ["align"], ["view"], ["train"],
             ["train", "mosaic"], ["train", "grasp"], ["run"], ["run", "bottle"], ["sim"],
-            ["sim", "grasps"], ["plan"], ["plan", "grasp"]]
+            ["sim", "grasps"], ["plan"], ["plan", "grasp"], ["bench"], ["bench", "grasp"]]
 
 
 def run(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:

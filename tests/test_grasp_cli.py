@@ -112,3 +112,20 @@ def test_an_object_file_with_a_negative_size_is_refused(models: Models, tmp_path
 def test_training_on_a_folder_that_is_not_a_dataset_is_refused(tmp_path: Path) -> None:
     res = run_cli("train", "grasp", "--data", str(tmp_path), "--out", str(tmp_path / "m"))
     assert res.returncode == 2 and "not a grasp dataset" in res.stderr.strip().splitlines()[-1]
+
+
+def test_bench_plans_and_executes_and_prints_the_table_3_1_row(models: Models) -> None:
+    res = run_cli("bench", "grasp", "--model", str(models.cylinder), "--queries", "40",
+                  "--json", timeout=300)
+    assert res.returncode == 0, res.stderr
+    row = json.loads(res.stdout)
+    manifest = json.loads((models.cylinder / "manifest.json").read_text())
+    assert row["queries"] == 40 and row["components"] == 4
+    assert row["training_size"] == manifest["metrics"]["training_size"]
+    for key in ("force_closure_rate", "lift_rate", "collision_rate", "projected_rate"):
+        assert 0.0 <= row[key] <= 1.0
+    assert row["lift_rate"] <= 1.0 - row["collision_rate"] + 1e-12  # no lift from a collision
+    assert row["plan_us_median"] > 0 and row["plan_us_p99"] >= row["plan_us_median"]
+    text = run_cli("bench", "grasp", "--model", str(models.cylinder), "--queries", "10",
+                   "--no-lift", timeout=300)
+    assert text.returncode == 0 and "Force-closure grasp found" in text.stdout
