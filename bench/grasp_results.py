@@ -1,0 +1,230 @@
+"""Grasp planning results in simulation against the thesis' Tables 3.1 and 3.2, one run.
+
+Familiar objects (§3.3, Table 3.1): for the cylinder, cuboid, duck, teddy and mug of
+:data:`services.sim.grasp_catalogue.FAMILIAR`, generate ``--n`` lattice candidates
+(:func:`services.sim.grasp_data.generate`), fit a :class:`learning.grasp.GraspModel` with K
+by BIC (as ``pbdlab train grasp``), then plan ``--queries`` random starting poses (3–50 cm
+from the surface, random orientation) and execute them in the grasp world with a lift test
+(:func:`services.sim.grasp_exec.bench_plans`). The thesis' Barrett rows are printed beside
+(ashtray, shoe, joystick, plane: force closure 85–100 %); its objects were GraspIt!'s, ours
+are pybullet_data's, so only the scale of the figures compares.
+
+Novel objects (§3.5, Table 3.2): a primitive model is trained the same way for each shape
+primitive of Table 3.3 a compound needs (sphere1, cylinder1, box1..box5, in their own
+frames), the :class:`learning.superquadric.CompoundGraspModel` is built from the shipped
+JSON (novel object, spray flask, bedside table) and benched on the compound body; beside it a
+model trained directly on grasps generated on the compound itself (the thesis did this for
+the novel object only: 98.1 %). Last, feasible grasps per second of generation against the
+thesis' "roughly one per five seconds" (GraspIt!).
+
+    python -m bench.grasp_results [--n 3000] [--queries 500] [--jobs 2] [--seed 0]
+                                  [--json OUT]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from learning.grasp import GraspModel, quat_to_o6
+from learning.superquadric import CompoundGraspModel, parse_compound
+from services.sim.grasp_catalogue import FAMILIAR, PRIMITIVES, compound_path
+from services.sim.grasp_data import GraspDataset, generate
+from services.sim.grasp_exec import bench_plans
+from services.sim.grasp_world import ObjectSpec, compound_spec
+
+FAMILIAR_OBJECTS = ("cylinder", "cuboid", "duck", "teddy", "mug")
+NOVEL_OBJECTS = ("novel_object", "spray_flask", "bedside_table")
+# Table 3.1, Barrett hand: object, training size, mean ε train, K, force closure, ε result, ms.
+THESIS_BARRETT = (("ashtray", 1560, 0.0975, 15, 1.00, 0.1644, 4.3),
+                  ("shoe", 629, 0.0019, 25, 0.99, 0.0034, 6.9),
+                  ("joystick", 1500, 0.0061, 20, 0.98, 0.0064, 5.9),
+                  ("plane", 1374, 0.0002, 55, 0.85, 0.0003, 15.1))
+# Table 3.2: force closure and mean ms.
+THESIS_NOVEL = {"novel_object (direct)": (0.981, 13.8), "novel_object": (0.921, 21.9),
+                "spray_flask": (0.910, 16.0), "bedside_table": (0.822, 21.1)}
+THESIS_KEPT_PER_S = 1.0 / 5.0  # §3.2.1: "roughly one per five seconds"
+
+
+def _log(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def _fit(ds: GraspDataset, seed: int) -> GraspModel:
+    X = np.column_stack([ds.h_m, quat_to_o6(ds.quat_wxyz), ds.theta_rad])
+    return GraspModel(None, random_state=seed).fit(X)
+
+
+MIN_KEPT = 20  # fewer force-closure grasps than this: no model (as pbdlab train grasp)
+
+
+def _train(spec: ObjectSpec, label: str, n: int, seed: int, jobs: int
+           ) -> tuple[GraspDataset, GraspModel | None, dict[str, Any]]:
+    t0 = time.perf_counter()
+    ds = generate(spec, n, seed=seed, jobs=jobs)
+    gen = {"object": label, "tried": ds.n_tried, "kept": ds.n_kept,
+           "collision": ds.n_collision, "generate_s": ds.elapsed_s,
+           "kept_per_s": ds.kept_per_s, "tried_per_s": ds.tried_per_s}
+    if ds.n_kept < MIN_KEPT:
+        _log(f"  {label}: kept {ds.n_kept}/{n}, too few for a model; skipped")
+        return ds, None, gen
+    model = _fit(ds, seed)
+    gen["fit_s"] = time.perf_counter() - t0 - ds.elapsed_s
+    _log(f"  {label}: kept {ds.n_kept}/{n} in {ds.elapsed_s:.1f} s, K={model.n_components_}")
+    return ds, model, gen
+
+
+def _bench(spec: ObjectSpec, planner: Any, label: str, args: argparse.Namespace,
+           ds: GraspDataset | None) -> dict[str, Any]:
+    row = bench_plans(spec, planner, args.queries, seed=args.seed + 1, jobs=args.jobs,
+                      lift=True, training_size=None if ds is None else ds.n_kept,
+                      training_epsilon_mean=None if ds is None else float(ds.epsilon.mean()))
+    row["label"] = label
+    _log(f"  {label}: force closure {row['force_closure_rate']:.1%}, "
+         f"lift {row['lift_rate']:.1%}, executed in {row['execute_s']:.1f} s")
+    return row
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    out: dict[str, Any] = {"n": args.n, "queries": args.queries, "seed": args.seed,
+                           "jobs": args.jobs, "familiar": [], "novel": [], "generation": [],
+                           "skipped": []}
+    _log("familiar objects")
+    for name in FAMILIAR_OBJECTS:
+        spec = FAMILIAR[name]
+        ds, model, gen = _train(spec, name, args.n, args.seed, args.jobs)
+        out["generation"].append(gen)
+        if model is None:
+            out["skipped"].append(f"{name}: {ds.n_kept} force-closure grasps of {args.n}")
+            continue
+        out["familiar"].append(_bench(spec, model, name, args, ds))
+    _log("primitives")
+    needed: list[str] = []
+    docs = {c: json.loads(compound_path(c).read_text()) for c in NOVEL_OBJECTS}
+    for doc in docs.values():
+        for prim in doc["primitives"]:
+            if prim["name"] not in needed:
+                needed.append(prim["name"])
+    models: dict[str, GraspModel] = {}
+    prim_data: dict[str, int] = {}
+    for name in needed:
+        ds, model, gen = _train(PRIMITIVES[name], name, args.n, args.seed, args.jobs)
+        out["generation"].append(gen)
+        if model is not None:
+            models[name], prim_data[name] = model, ds.n_kept
+    _log("compound objects")
+    for cname, doc in docs.items():
+        spec = compound_spec(doc)
+        prims = parse_compound(doc)
+        missing = sorted({p.name for p in prims} - set(models))
+        if missing:
+            out["skipped"].append(f"{cname} (combined): no model for {', '.join(missing)}")
+        else:
+            combined = CompoundGraspModel().fit(prims, models)
+            row = _bench(spec, combined, cname, args, None)
+            row["training_size"] = sum(prim_data[p.name] for p in prims)
+            out["novel"].append(row)
+        label = f"{cname} (direct)"
+        ds, direct, gen = _train(spec, label, args.n, args.seed, args.jobs)
+        out["generation"].append(gen)
+        if direct is None:
+            out["skipped"].append(f"{label}: {ds.n_kept} force-closure grasps of {args.n}")
+        else:
+            out["novel"].append(_bench(spec, direct, label, args, ds))
+    return out
+
+
+def _pct(v: float | None) -> str:
+    return "—" if v is None else f"{100 * v:.1f}%"
+
+
+def _num(v: float | None, fmt: str) -> str:
+    return "—" if v is None else format(v, fmt)
+
+
+def report(res: dict[str, Any]) -> str:
+    """The results as text tables in the layout of Tables 3.1 and 3.2."""
+    lines = [f"Table 3.1 layout: familiar objects, three-finger hand in pybullet "
+             f"(--n {res['n']}, --queries {res['queries']}); thesis Barrett columns right"]
+    fam = res["familiar"]
+    cols = [r["label"] for r in fam] + [f"thesis {t[0]}" for t in THESIS_BARRETT]
+    lines.append(f"{'':30s}" + "".join(f"{c:>16s}" for c in cols))
+
+    def line(title: str, ours: list[str], thesis: list[str]) -> None:
+        lines.append(f"{title:30s}" + "".join(f"{v:>16s}" for v in ours + thesis))
+
+    line("Number of training data", [str(r["training_size"]) for r in fam],
+         [str(t[1]) for t in THESIS_BARRETT])
+    line("Average grasp quality (train)", [_num(r["training_epsilon_mean"], ".4f") for r in fam],
+         [f"{t[2]:.4f}" for t in THESIS_BARRETT])
+    line("Number of Gaussians", [str(r["components"]) for r in fam],
+         [str(t[3]) for t in THESIS_BARRETT])
+    line("Force-closure grasp found", [_pct(r["force_closure_rate"]) for r in fam],
+         [_pct(t[4]) for t in THESIS_BARRETT])
+    line("Lifted (lift test)", [_pct(r["lift_rate"]) for r in fam], ["—"] * len(THESIS_BARRETT))
+    line("In collision", [_pct(r["collision_rate"]) for r in fam], ["—"] * len(THESIS_BARRETT))
+    line("Average grasp quality (result)", [_num(r["result_epsilon_mean"], ".4f") for r in fam],
+         [f"{t[5]:.4f}" for t in THESIS_BARRETT])
+    line("Mean computation time (ms)", [f"{r['plan_us_mean'] / 1e3:.3f}" for r in fam],
+         [f"{t[6]:.1f}" for t in THESIS_BARRETT])
+    line("Median / p99 (µs)", [f"{r['plan_us_median']:.0f}/{r['plan_us_p99']:.0f}" for r in fam],
+         ["—"] * len(THESIS_BARRETT))
+    line("Variance (ms²)", [f"{r['plan_us_var'] / 1e6:.2e}" for r in fam],
+         ["—"] * len(THESIS_BARRETT))
+    line("Projected queries", [_pct(r["projected_rate"]) for r in fam], ["—"] * 4)
+
+    lines += ["", "Table 3.2 layout: novel objects (combined primitive GMMs) and direct models"]
+    lines.append(f"{'approach and object':34s}{'K':>5s}{'train':>7s}{'FC found':>10s}"
+                 f"{'thesis':>8s}{'lifted':>8s}{'collide':>8s}{'feasible':>9s}"
+                 f"{'mean ms':>9s}{'thesis':>8s}{'p99 µs':>8s}{'var ms²':>10s}")
+    for r in res["novel"]:
+        kind = "direct GMM" if r["label"].endswith("(direct)") else "combined GMM"
+        th = THESIS_NOVEL.get(r["label"])
+        lines.append(
+            f"{kind + ', ' + r['label'].replace(' (direct)', ''):34s}{r['components']:>5d}"
+            f"{r['training_size']:>7d}{_pct(r['force_closure_rate']):>10s}"
+            f"{_pct(th[0]) if th else '—':>8s}{_pct(r['lift_rate']):>8s}"
+            f"{_pct(r['collision_rate']):>8s}{_pct(r['feasible_rate']):>9s}"
+            f"{r['plan_us_mean'] / 1e3:>9.3f}{(f'{th[1]:.1f}' if th else '—'):>8s}"
+            f"{r['plan_us_p99']:>8.0f}{r['plan_us_var'] / 1e6:>10.1e}")
+
+    lines += ["", f"Generation: feasible (force-closure) grasps per second of wall time, "
+                  f"{res['jobs']} worker(s); thesis (GraspIt!): {THESIS_KEPT_PER_S:.1f}/s"]
+    lines.append(f"{'object':28s}{'tried':>7s}{'kept':>7s}{'kept %':>8s}{'collide %':>10s}"
+                 f"{'gen s':>8s}{'kept/s':>8s}{'× thesis':>9s}")
+    for g in res["generation"]:
+        lines.append(f"{g['object']:28s}{g['tried']:>7d}{g['kept']:>7d}"
+                     f"{g['kept'] / g['tried']:>8.1%}{g['collision'] / g['tried']:>10.1%}"
+                     f"{g['generate_s']:>8.1f}{g['kept_per_s']:>8.1f}"
+                     f"{g['kept_per_s'] / THESIS_KEPT_PER_S:>9.0f}")
+    if res["skipped"]:
+        lines += ["", "Skipped (no model):"] + [f"  {s}" for s in res["skipped"]]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--n", type=int, default=3000, help="lattice candidates per object")
+    ap.add_argument("--queries", type=int, default=500, help="starting poses per object")
+    ap.add_argument("--jobs", type=int, default=2, help="worker processes")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", type=Path, default=None, help="write the results here")
+    args = ap.parse_args(argv)
+    t0 = time.perf_counter()
+    res = run(args)
+    res["elapsed_s"] = time.perf_counter() - t0
+    print(report(res))
+    print(f"\n(total {res['elapsed_s']:.0f} s)")
+    if args.json:
+        args.json.write_text(json.dumps(res, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
