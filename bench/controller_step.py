@@ -22,32 +22,19 @@ from typing import Any
 import numpy as np
 
 from learning.mosaic import Module, MosaicController, fit_module
-from services.sim.bottle import TRAINING_SETUPS, make_demonstration
+from services.sim.bottle import make_demonstration, table_4_2_groups
 
 TARGET_STEPS_PER_S = 10_000.0
-PHASE_I_CLUSTER_2 = ("b2c3", "b3c1", "b3c2", "b3c3", "b3c4")
 
 
 def cycle_array(setup: str, trial: int, index: int, seed: int) -> np.ndarray:
     """Cycle ``index`` of a simulated trial as (n, 3): s rad, τ N·m, F N at 100 Hz."""
-    d = make_demonstration(setup, trial, seed)
-    c = d.cycles[index - 1]
-    t = np.arange(c.contact_start_s, c.contact_end_s, 0.01)
-    s = d.cap_angle(t)
-    return np.column_stack([s - s[0], d.wrench(t)[:, 5], d.grip_force(t)])
+    return make_demonstration(setup, trial, seed).cycle_signals(index)
 
 
 def thesis_clusters(seed: int, trials: tuple[int, ...]) -> list[list[np.ndarray]]:
     """Table 4.2's three clusters of cycles."""
-    later = (2, 3, 4)
-    return [
-        [cycle_array("b4c3", tr, 1, seed) for tr in trials],
-        [cycle_array(s, tr, 1, seed) for s in PHASE_I_CLUSTER_2 for tr in trials]
-        + [cycle_array("b4c3", tr, k, seed) for tr in trials for k in later],
-        [cycle_array("b1c3", tr, 1, seed) for tr in trials]
-        + [cycle_array(s, tr, k, seed) for s in TRAINING_SETUPS if s != "b4c3"
-           for tr in trials for k in later],
-    ]
+    return table_4_2_groups(seed, trials)
 
 
 class GmrMosaic:

@@ -31,19 +31,13 @@ from learning.clustering import (
 )
 from learning.dtw import distance_matrix, normalise
 from services.align_files import simulate_aligned_dataset
-from services.sim.bottle import TRAINING_SETUPS
+from services.sim.bottle import TRAINING_SETUPS, table_4_2_cluster
 from services.trainer.dataset import Cycle, DatasetError, load_cycles
-
-PHASE_I_B = ("b2c3", "b3c1", "b3c2", "b3c3", "b3c4")
 
 
 def table_cluster(setup: str, cycle: int) -> str:
-    """Table 4.2's cluster (A, B or C) of cycle ``cycle`` of ``setup``."""
-    if setup == "b4c3":
-        return "A" if cycle == 1 else "B"
-    if setup in PHASE_I_B and cycle == 1:
-        return "B"
-    return "C"
+    """Table 4.2's cluster (A, B or C for 1, 2, 3) of cycle ``cycle`` of ``setup``."""
+    return "ABC"[table_4_2_cluster(setup, cycle) - 1]
 
 
 def matches(clusters: list[list[int]], expected: list[str]) -> bool:

@@ -425,14 +425,11 @@ def _grasp_spec(args: argparse.Namespace) -> object:
                 raise ValueError(f"--superquadric {args.superquadric!r}: expected five positive "
                                  f"numbers a1,a2,a3,e1,e2")
             return ObjectSpec("superquadric", tuple(v[:3]), exponents=(v[3], v[4]))
-        from services.sim import grasp_world
+        from services.sim.grasp_world import compound_spec
 
         path = compound_path(args.compound) if args.compound in COMPOUNDS else Path(
             args.compound)
-        make = getattr(grasp_world, "compound_spec", None)
-        if make is None:
-            raise ValueError("compound objects are not supported by this grasp world yet")
-        return make(path)
+        return compound_spec(path)
     except (ValueError, OSError) as exc:
         raise PbdlabError(str(exc)) from None
 

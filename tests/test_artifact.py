@@ -58,9 +58,9 @@ def test_tampered_array_is_refused(tmp_path: Path) -> None:
     # even with the file hash updated, the array's own hash gives it away
     manifest_path = tmp_path / "m" / "manifest.json"
     manifest = json.loads(manifest_path.read_text())
-    from services.trainer.artifact import _file_sha256
+    from services.trainer.artifact import file_sha256
 
-    manifest["files"]["arrays.npz"] = _file_sha256(tmp_path / "m" / "arrays.npz")
+    manifest["files"]["arrays.npz"] = file_sha256(tmp_path / "m" / "arrays.npz")
     manifest_path.write_text(json.dumps(manifest))
     with pytest.raises(ArtifactError, match=r"array 'a' does not match its sha256"):
         read_artifact(tmp_path / "m", kind="test", version=1)

@@ -15,11 +15,7 @@ from services.sim.bottle import make_demonstration
 
 
 def _cycle(setup: str, trial: int, index: int, seed: int = 0) -> np.ndarray:
-    d = make_demonstration(setup, trial, seed)
-    c = d.cycles[index - 1]
-    t = np.arange(c.contact_start_s, c.contact_end_s, 0.01)
-    s = d.cap_angle(t)
-    return np.column_stack([s - s[0], d.wrench(t)[:, 5], d.grip_force(t)])
+    return make_demonstration(setup, trial, seed).cycle_signals(index)
 
 
 @pytest.fixture(scope="module")

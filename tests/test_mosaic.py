@@ -22,29 +22,15 @@ from learning.mosaic import (
     forward_rows,
     inverse_rows,
 )
-from services.sim.bottle import TRAINING_SETUPS, make_demonstration
-
-PHASE_I_CLUSTER_2 = ("b2c3", "b3c1", "b3c2", "b3c3", "b3c4")
+from services.sim.bottle import make_demonstration, table_4_2_groups
 
 
 def _cycle(setup: str, trial: int, index: int, seed: int = 0) -> np.ndarray:
-    d = make_demonstration(setup, trial, seed)
-    c = d.cycles[index - 1]
-    t = np.arange(c.contact_start_s, c.contact_end_s, 0.01)
-    s = d.cap_angle(t)
-    return np.column_stack([s - s[0], d.wrench(t)[:, 5], d.grip_force(t)])
+    return make_demonstration(setup, trial, seed).cycle_signals(index)
 
 
 def _clusters(seed: int, trials: tuple[int, ...]) -> list[list[np.ndarray]]:
-    later = (2, 3, 4)
-    return [
-        [_cycle("b4c3", tr, 1, seed) for tr in trials],
-        [_cycle(s, tr, 1, seed) for s in PHASE_I_CLUSTER_2 for tr in trials]
-        + [_cycle("b4c3", tr, k, seed) for tr in trials for k in later],
-        [_cycle("b1c3", tr, 1, seed) for tr in trials]
-        + [_cycle(s, tr, k, seed) for s in TRAINING_SETUPS if s != "b4c3" for tr in trials
-           for k in later],
-    ]
+    return table_4_2_groups(seed, trials)
 
 
 @pytest.fixture(scope="module")

@@ -47,6 +47,8 @@ __all__ = [
     "friction_torque",
     "make_demonstration",
     "parse_setup",
+    "table_4_2_cluster",
+    "table_4_2_groups",
 ]
 
 
@@ -712,6 +714,15 @@ class Demonstration:
             out[:, JOINT_NAMES.index(name)] = _to_camera(p)
         return out
 
+    def cycle_signals(self, index: int, rate_hz: float = 100.0) -> np.ndarray:
+        """Noise-free {s, τ, F} of cycle ``index`` (1-based) over its contact, shape (n, 3):
+        the cap's displacement since the contact began (rad), the torque about the bottle
+        axis (N·m) and the grip force (N), at ``rate_hz``."""
+        c = self.cycles[index - 1]
+        t = np.arange(c.contact_start_s, c.contact_end_s, 1.0 / rate_hz)
+        s = self.cap_angle(t)
+        return np.column_stack([s - s[0], self.wrench(t)[:, 5], self.grip_force(t)])
+
     def ground_truth(self) -> dict[str, Any]:
         """JSON-serialisable description of what was simulated (times s, torques N·m)."""
         return {
@@ -792,3 +803,29 @@ def make_demonstration(
         contact_patches=contact_patches(spec.cap),
         _plan=plan,
     )
+
+
+# Thesis Table 4.2: phase I of these setups went with phase II of b4c3 (cluster 2).
+_TABLE_4_2_PHASE_I_CLUSTER_2 = ("b2c3", "b3c1", "b3c2", "b3c3", "b3c4")
+
+
+def table_4_2_cluster(setup: str, cycle: int) -> int:
+    """The cluster (1, 2 or 3) thesis Table 4.2 puts cycle ``cycle`` of ``setup`` in."""
+    if setup == "b4c3":
+        return 1 if cycle == 1 else 2
+    if setup in _TABLE_4_2_PHASE_I_CLUSTER_2 and cycle == 1:
+        return 2
+    return 3
+
+
+def table_4_2_groups(seed: int, trials: tuple[int, ...]) -> list[list[np.ndarray]]:
+    """Noise-free cycles (:meth:`Demonstration.cycle_signals`) of the training setups'
+    first four cycles, grouped as Table 4.2's clusters 1–3: phase I before phase II in each,
+    then by setup, trial and cycle."""
+    demos = {(s, t): make_demonstration(s, t, seed) for s in TRAINING_SETUPS for t in trials}
+    keys = [(s, t, 1) for s in TRAINING_SETUPS for t in trials]
+    keys += [(s, t, k) for s in TRAINING_SETUPS for t in trials for k in (2, 3, 4)]
+    groups: list[list[np.ndarray]] = [[], [], []]
+    for s, t, k in keys:
+        groups[table_4_2_cluster(s, k) - 1].append(demos[(s, t)].cycle_signals(k))
+    return groups

@@ -16,7 +16,6 @@ and ``manifest.json``.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import multiprocessing as mp
 import time
@@ -31,7 +30,7 @@ from scipy.spatial.transform import Rotation
 
 from learning.grasp_quality import epsilon_quality
 from services.sim.grasp_world import GraspWorld, GraspWorldConfig, ObjectSpec
-from services.sim.robot_models import hand_urdf_path
+from services.sim.robot_models import hand_sha256
 
 __all__ = [
     "GenerationParams",
@@ -224,10 +223,6 @@ def generate(
 _ARRAYS = ("h_m", "quat_wxyz", "theta_rad", "epsilon", "n_contacts")
 
 
-def _hand_sha256() -> str:
-    return hashlib.sha256(hand_urdf_path().read_bytes()).hexdigest()
-
-
 def write_dataset(path_dir: Path, ds: GraspDataset) -> Path:
     """Write ``arrays.npz`` and ``manifest.json`` into ``path_dir`` (created); return it."""
     d = Path(path_dir)
@@ -237,7 +232,7 @@ def write_dataset(path_dir: Path, ds: GraspDataset) -> Path:
         "kind": "grasp_dataset",
         "object": ds.spec.to_dict(),
         "object_name": ds.spec.name,
-        "hand_urdf_sha256": _hand_sha256(),
+        "hand_urdf_sha256": hand_sha256(),
         "n_tried": ds.n_tried,
         "n_collision": ds.n_collision,
         "n_kept": ds.n_kept,

@@ -9,6 +9,7 @@ Lengths in m, masses in kg.
 
 from __future__ import annotations
 
+import hashlib
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
@@ -47,6 +48,12 @@ _KUKA_URDF = Path(pybullet_data.getDataPath()) / "kuka_iiwa" / "model.urdf"
 def hand_urdf_path() -> Path:
     """Path of the three-finger hand's URDF (root link ``palm`` on the flange face)."""
     return _URDF_DIR / "three_finger_hand.urdf"
+
+
+def hand_sha256() -> str:
+    """sha256 of the hand URDF: what grasp datasets and models record, so a model made for
+    another hand is refused."""
+    return hashlib.sha256(hand_urdf_path().read_bytes()).hexdigest()
 
 
 def write_arm_with_hand(directory: Path) -> Path:

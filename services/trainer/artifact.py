@@ -23,7 +23,8 @@ import numpy as np
 
 from recorder.errors import PbdlabError
 
-__all__ = ["Artifact", "ArtifactError", "array_sha256", "read_artifact", "write_artifact"]
+__all__ = ["Artifact", "ArtifactError", "array_sha256", "file_sha256", "read_artifact",
+           "write_artifact"]
 
 MANIFEST = "manifest.json"
 ARRAYS = "arrays.npz"
@@ -50,7 +51,8 @@ def array_sha256(a: np.ndarray) -> str:
     return h.hexdigest()
 
 
-def _file_sha256(path: Path) -> str:
+def file_sha256(path: Path) -> str:
+    """sha256 of a file's bytes, read in 1 MiB blocks."""
     h = hashlib.sha256()
     with path.open("rb") as f:
         for block in iter(lambda: f.read(1 << 20), b""):
@@ -83,7 +85,7 @@ def write_artifact(folder: Path, *, kind: str, version: int, arrays: dict[str, n
             "created": datetime.now(UTC).isoformat(timespec="seconds"),
             **info,
             "arrays": {k: array_sha256(np.asarray(v)) for k, v in arrays.items()},
-            "files": {ARRAYS: _file_sha256(tmp / ARRAYS)},
+            "files": {ARRAYS: file_sha256(tmp / ARRAYS)},
         }
         for name, data in (extra_files or {}).items():
             target = tmp / name
@@ -125,7 +127,7 @@ def read_artifact(folder: Path, *, kind: str, version: int) -> Artifact:
         raise ArtifactError(f"{mpath}: format version {manifest.get('version')!r}, this pbdlab "
                             f"reads version {version}; retrain the model")
     want_file = manifest.get("files", {}).get(ARRAYS)
-    if want_file != _file_sha256(apath):
+    if want_file != file_sha256(apath):
         raise ArtifactError(f"{apath}: sha256 differs from {MANIFEST}; the file was changed")
     try:
         with np.load(apath, allow_pickle=False) as z:

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from recorder.errors import PbdlabError
+from services.trainer.artifact import file_sha256
 
 __all__ = ["Cycle", "DatasetError", "Dataset", "load_cycles"]
 
@@ -131,16 +132,6 @@ def _file_cycles(path: Path, n_cycles: int, max_gap_s: float) -> list[Cycle]:
     return out
 
 
-def _sha256(path: Path) -> str:
-    import hashlib
-
-    h = hashlib.sha256()
-    with path.open("rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def load_cycles(folder: Path, *, n_cycles: int = 4, max_gap_s: float = 0.1,
                 setups: Sequence[str] | None = None, min_setups: int = 2) -> Dataset:
     """Read the first ``n_cycles`` cycles of every ``*.aligned.mcap`` in ``folder``.
@@ -164,7 +155,7 @@ def load_cycles(folder: Path, *, n_cycles: int = 4, max_gap_s: float = 0.1,
         if setups is not None and got[0].setup not in setups:
             continue
         cycles += got
-        files.append((p, _sha256(p)))
+        files.append((p, file_sha256(p)))
     found = sorted({c.setup for c in cycles})
     if len(found) < min_setups:
         raise DatasetError(f"{folder}: segments of {len(found)} setup(s) only "

@@ -8,7 +8,6 @@ training set's size and mean Ferrari–Canny ε, and the BIC/CV curves.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import time
@@ -21,7 +20,8 @@ import numpy as np
 
 from learning.grasp import GraspModel, GraspPlan, quat_to_o6
 from recorder.errors import PbdlabError
-from services.trainer.artifact import ArtifactError, read_artifact, write_artifact
+from services.sim.robot_models import hand_sha256  # imports no pybullet (which prints)
+from services.trainer.artifact import ArtifactError, file_sha256, read_artifact, write_artifact
 
 __all__ = ["GRASP_KIND", "GraspModelFile", "load_grasp_model", "parse_pose", "plan_json",
            "train_grasp"]
@@ -32,13 +32,6 @@ GRASP_VERSION = 1
 
 class PoseError(PbdlabError):
     """A hand pose given on the command line that cannot be planned from."""
-
-
-def hand_sha256() -> str:
-    """sha256 of the hand URDF this pbdlab generates grasps with and executes them on."""
-    from services.sim.robot_models import hand_urdf_path  # no pybullet import: it prints
-
-    return hashlib.sha256(hand_urdf_path().read_bytes()).hexdigest()
 
 
 @dataclass(frozen=True, eq=False)
@@ -91,7 +84,7 @@ def train_grasp(data: Path, out: Path, *, seed: int = 0, n_components: int | Non
                                "cv_mean_loglik": sel.cv_mean.tolist(),
                                "bic_choice": sel.n_components, "cv_best": sel.cv_best,
                                "cv_agrees": sel.cv_agrees}
-    data_sha = hashlib.sha256((data / "arrays.npz").read_bytes()).hexdigest()
+    data_sha = file_sha256(data / "arrays.npz")
     info = {"trained_on": [{"file": str(data / "arrays.npz"), "sha256": data_sha}],
             "object": ds.spec.to_dict(), "hand_urdf_sha256": hand_sha256(),
             "parameters": {"seed": seed, "n_components": n_components},

@@ -11,7 +11,7 @@ highest mean peak torque of its cycles (b4c3's phase I in Table 4.2), the last t
 
 The model folder holds ``manifest.json`` + ``arrays.npz`` (:mod:`services.trainer.artifact`;
 ``mosaic.*`` the modular controller, ``single.*`` the baseline, ``task.*`` what the robot
-needs of the task: turn per cycle, turning rate, the median displacement profile, the
+needs of the task: turn per cycle, turning rate, the rate by displacement, the
 grip-to-torque ratio) and ``report/``: ``report.json``
 (``clusters``, ``threshold`` and how it was derived), ``table_4_2.md``, ``heatmap.png``
 (Fig. 4-10's order) and ``bic.png`` (Fig. 4-12).
@@ -81,7 +81,6 @@ class MosaicModel:
     single: MosaicController
     turn_rate_rad_s: float
     turn_rad: float
-    profile_s_rad: np.ndarray
     grip_per_torque: float
     rate_by_s_rad_s: np.ndarray
 
@@ -101,23 +100,17 @@ def _numbered(cycles: list[Cycle], result: ClusterResult) -> list[list[int]]:
     return sorted(result.clusters, key=lambda m: -np.mean([_peak_torque(cycles[i]) for i in m]))
 
 
-def _turn_profile(cycles: list[Cycle]) -> tuple[float, float, np.ndarray]:
-    """Median turn per cycle (rad), turning rate (rad/s) while the cap moved (10–90 %), and
-    the median displacement profile from contact, rad at 100 Hz (each cycle held at its
-    last value after it ends)."""
+def _turn_profile(cycles: list[Cycle]) -> tuple[float, float]:
+    """Median turn per cycle (rad) and turning rate (rad/s) while the cap moved (10–90 %)."""
     turns, rates = [], []
-    n = max(len(c.data) for c in cycles)
-    profiles = np.empty((len(cycles), n))
-    for i, c in enumerate(cycles):
+    for c in cycles:
         s = c.data[:, 0]
         total = float(s[-1])
         turns.append(total)
         lo, hi = np.argmax(s >= 0.1 * total), np.argmax(s >= 0.9 * total)
         if hi > lo:
             rates.append(0.8 * total / ((hi - lo) / 100.0))
-        profiles[i, : len(s)] = s
-        profiles[i, len(s):] = s[-1]
-    return float(np.median(turns)), float(np.median(rates)), np.median(profiles, axis=0)
+    return float(np.median(turns)), float(np.median(rates))
 
 
 def _rate_by_displacement(cycles: list[Cycle], turn_rad: float, bins: int = 40) -> np.ndarray:
@@ -232,7 +225,7 @@ def train_mosaic(dataset: Path, out: Path, cfg: TrainConfig | None = None, *,
     controller = MosaicController().fit(modules[:-1])
     single = MosaicController().fit(modules[-1:])
     times["fit_s"] = time.perf_counter() - t2
-    turn_rad, rate, profile = _turn_profile(cycles)
+    turn_rad, rate = _turn_profile(cycles)
 
     cluster_of = np.empty(len(cycles), dtype=int)
     for k, m in enumerate(clusters):
@@ -264,7 +257,6 @@ def train_mosaic(dataset: Path, out: Path, cfg: TrainConfig | None = None, *,
     arrays.update({f"single.{k}": v for k, v in single.to_arrays().items()})
     arrays.update({"task.turn_rad": np.asarray(turn_rad),
                    "task.turn_rate_rad_s": np.asarray(rate),
-                   "task.profile_s_rad": profile,
                    "task.rate_by_s_rad_s": _rate_by_displacement(cycles, turn_rad),
                    "task.grip_per_torque": np.asarray(_grip_per_torque(cycles)),
                    "dtw.distance": dist,
@@ -310,10 +302,9 @@ def load_model(folder: Path) -> MosaicModel:
         single = MosaicController.from_arrays(part("single."))
         turn_rad = float(art.arrays["task.turn_rad"])
         rate = float(art.arrays["task.turn_rate_rad_s"])
-        profile = np.asarray(art.arrays["task.profile_s_rad"], dtype=float)
         grip_ratio = float(art.arrays["task.grip_per_torque"])
         rate_by_s = np.asarray(art.arrays["task.rate_by_s_rad_s"], dtype=float)
     except (KeyError, ValueError) as exc:
         raise ArtifactError(f"{Path(folder) / 'arrays.npz'}: {exc}") from None
-    return MosaicModel(Path(folder), art.manifest, controller, single, rate, turn_rad, profile,
+    return MosaicModel(Path(folder), art.manifest, controller, single, rate, turn_rad,
                        grip_ratio, rate_by_s)
