@@ -56,16 +56,18 @@ def _log(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
-def _fit(ds: GraspDataset, seed: int) -> GraspModel:
+def _fit(ds: GraspDataset, seed: int, components: int | None, sigma: float) -> GraspModel:
     X = np.column_stack([ds.h_m, quat_to_o6(ds.quat_wxyz), ds.theta_rad])
-    return GraspModel(None, random_state=seed).fit(X)
+    k = None if components is None else min(components, ds.n_kept // 10)
+    return GraspModel(k, sigma=sigma, random_state=seed).fit(X)
 
 
 MIN_KEPT = 20  # fewer force-closure grasps than this: no model (as pbdlab train grasp)
 
 
-def _train(spec: ObjectSpec, label: str, n: int, seed: int, jobs: int
+def _train(spec: ObjectSpec, label: str, args: argparse.Namespace
            ) -> tuple[GraspDataset, GraspModel | None, dict[str, Any]]:
+    n, seed, jobs = args.n, args.seed, args.jobs
     t0 = time.perf_counter()
     ds = generate(spec, n, seed=seed, jobs=jobs)
     gen = {"object": label, "tried": ds.n_tried, "kept": ds.n_kept,
@@ -74,36 +76,43 @@ def _train(spec: ObjectSpec, label: str, n: int, seed: int, jobs: int
     if ds.n_kept < MIN_KEPT:
         _log(f"  {label}: kept {ds.n_kept}/{n}, too few for a model; skipped")
         return ds, None, gen
-    model = _fit(ds, seed)
+    model = _fit(ds, seed, args.components, args.sigmas[0])
     gen["fit_s"] = time.perf_counter() - t0 - ds.elapsed_s
     _log(f"  {label}: kept {ds.n_kept}/{n} in {ds.elapsed_s:.1f} s, K={model.n_components_}")
     return ds, model, gen
 
 
 def _bench(spec: ObjectSpec, planner: Any, label: str, args: argparse.Namespace,
-           ds: GraspDataset | None) -> dict[str, Any]:
-    row = bench_plans(spec, planner, args.queries, seed=args.seed + 1, jobs=args.jobs,
-                      lift=True, training_size=None if ds is None else ds.n_kept,
-                      training_epsilon_mean=None if ds is None else float(ds.epsilon.mean()))
-    row["label"] = label
-    _log(f"  {label}: force closure {row['force_closure_rate']:.1%}, "
-         f"lift {row['lift_rate']:.1%}, executed in {row['execute_s']:.1f} s")
-    return row
+           ds: GraspDataset | None) -> list[dict[str, Any]]:
+    """One row per cut-off of ``args.sigmas``, each on the same starting poses."""
+    rows = []
+    for sigma in args.sigmas:
+        planner.sigma = sigma
+        row = bench_plans(spec, planner, args.queries, seed=args.seed + 1, jobs=args.jobs,
+                          lift=True, training_size=None if ds is None else ds.n_kept,
+                          training_epsilon_mean=None if ds is None else float(ds.epsilon.mean()))
+        row["label"] = label if len(args.sigmas) == 1 else f"{label} {sigma:g}σ"
+        row["sigma"], row["base"] = sigma, label
+        _log(f"  {row['label']}: force closure {row['force_closure_rate']:.1%}, "
+             f"lift {row['lift_rate']:.1%}, executed in {row['execute_s']:.1f} s")
+        rows.append(row)
+    return rows
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     out: dict[str, Any] = {"n": args.n, "queries": args.queries, "seed": args.seed,
+                           "components": args.components, "sigmas": args.sigmas,
                            "jobs": args.jobs, "familiar": [], "novel": [], "generation": [],
                            "skipped": []}
     _log("familiar objects")
     for name in FAMILIAR_OBJECTS:
         spec = FAMILIAR[name]
-        ds, model, gen = _train(spec, name, args.n, args.seed, args.jobs)
+        ds, model, gen = _train(spec, name, args)
         out["generation"].append(gen)
         if model is None:
             out["skipped"].append(f"{name}: {ds.n_kept} force-closure grasps of {args.n}")
             continue
-        out["familiar"].append(_bench(spec, model, name, args, ds))
+        out["familiar"] += _bench(spec, model, name, args, ds)
     _log("primitives")
     needed: list[str] = []
     docs = {c: json.loads(compound_path(c).read_text()) for c in NOVEL_OBJECTS}
@@ -114,7 +123,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     models: dict[str, GraspModel] = {}
     prim_data: dict[str, int] = {}
     for name in needed:
-        ds, model, gen = _train(PRIMITIVES[name], name, args.n, args.seed, args.jobs)
+        ds, model, gen = _train(PRIMITIVES[name], name, args)
         out["generation"].append(gen)
         if model is not None:
             models[name], prim_data[name] = model, ds.n_kept
@@ -126,17 +135,17 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         if missing:
             out["skipped"].append(f"{cname} (combined): no model for {', '.join(missing)}")
         else:
-            combined = CompoundGraspModel().fit(prims, models)
-            row = _bench(spec, combined, cname, args, None)
-            row["training_size"] = sum(prim_data[p.name] for p in prims)
-            out["novel"].append(row)
+            combined = CompoundGraspModel(sigma=args.sigmas[0]).fit(prims, models)
+            for row in _bench(spec, combined, cname, args, None):
+                row["training_size"] = sum(prim_data[p.name] for p in prims)
+                out["novel"].append(row)
         label = f"{cname} (direct)"
-        ds, direct, gen = _train(spec, label, args.n, args.seed, args.jobs)
+        ds, direct, gen = _train(spec, label, args)
         out["generation"].append(gen)
         if direct is None:
             out["skipped"].append(f"{label}: {ds.n_kept} force-closure grasps of {args.n}")
         else:
-            out["novel"].append(_bench(spec, direct, label, args, ds))
+            out["novel"] += _bench(spec, direct, label, args, ds)
     return out
 
 
@@ -150,8 +159,11 @@ def _num(v: float | None, fmt: str) -> str:
 
 def report(res: dict[str, Any]) -> str:
     """The results as text tables in the layout of Tables 3.1 and 3.2."""
+    k = "BIC" if res.get("components") is None else res["components"]
     lines = [f"Table 3.1 layout: familiar objects, three-finger hand in pybullet "
-             f"(--n {res['n']}, --queries {res['queries']}); thesis Barrett columns right"]
+             f"(--n {res['n']}, --queries {res['queries']}, K {k}, cut-off "
+             f"{', '.join(f'{v:g}' for v in res['sigmas'])} σ); thesis Barrett columns "
+             f"right"]
     fam = res["familiar"]
     cols = [r["label"] for r in fam] + [f"thesis {t[0]}" for t in THESIS_BARRETT]
     lines.append(f"{'':30s}" + "".join(f"{c:>16s}" for c in cols))
@@ -184,10 +196,12 @@ def report(res: dict[str, Any]) -> str:
                  f"{'thesis':>8s}{'lifted':>8s}{'collide':>8s}{'feasible':>9s}"
                  f"{'mean ms':>9s}{'thesis':>8s}{'p99 µs':>8s}{'var ms²':>10s}")
     for r in res["novel"]:
-        kind = "direct GMM" if r["label"].endswith("(direct)") else "combined GMM"
-        th = THESIS_NOVEL.get(r["label"])
+        base = r.get("base", r["label"])
+        kind = "direct GMM" if base.endswith("(direct)") else "combined GMM"
+        th = THESIS_NOVEL.get(base)
+        sig = "" if len(res["sigmas"]) == 1 else f" {r['sigma']:g}σ"
         lines.append(
-            f"{kind + ', ' + r['label'].replace(' (direct)', ''):34s}{r['components']:>5d}"
+            f"{kind + ', ' + base.replace(' (direct)', '') + sig:34s}{r['components']:>5d}"
             f"{r['training_size']:>7d}{_pct(r['force_closure_rate']):>10s}"
             f"{_pct(th[0]) if th else '—':>8s}{_pct(r['lift_rate']):>8s}"
             f"{_pct(r['collision_rate']):>8s}{_pct(r['feasible_rate']):>9s}"
@@ -214,8 +228,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--queries", type=int, default=500, help="starting poses per object")
     ap.add_argument("--jobs", type=int, default=2, help="worker processes")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--components", type=int, default=None,
+                    help="Gaussians per model, at most one per 10 grasps (default: BIC)")
+    ap.add_argument("--sigma", default="1",
+                    help="membership cut-offs in standard deviations, comma-separated, each "
+                         "benched on the same poses (default 1, the thesis')")
     ap.add_argument("--json", type=Path, default=None, help="write the results here")
     args = ap.parse_args(argv)
+    args.sigmas = [float(v) for v in str(args.sigma).split(",")]
+    if not all(v > 0 for v in args.sigmas):
+        ap.error(f"--sigma: every cut-off must be > 0, got {args.sigma}")
     t0 = time.perf_counter()
     res = run(args)
     res["elapsed_s"] = time.perf_counter() - t0

@@ -179,6 +179,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--out", type=Path, required=True, help="model folder to write")
     t.add_argument("--components", type=int, default=None,
                    help="fix the number of Gaussians (default: BIC over 1–40)")
+    t.add_argument("--sigma", type=float, default=1.0,
+                   help="membership cut-off in standard deviations that planning projects "
+                        "onto (default 1, the thesis')")
     t.add_argument("--seed", type=int, default=0, help="seed of the fit (default 0)")
 
     p = sub.add_parser("sim", help="simulate data that no demonstration gives")
@@ -234,6 +237,12 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1),
                    help="worker processes executing the grasps (default: up to 2)")
     b.add_argument("--no-lift", action="store_true", help="skip the lift test")
+    b.add_argument("--sigma", type=float, default=None,
+                   help="plan with this cut-off in standard deviations instead of the model's")
+    b.add_argument("--approach-cm", type=float, default=0.0,
+                   help="guarded approach: back a planned hand that penetrates the object off "
+                        "along its approach axis, at most this far, before closing (default "
+                        "0: a grasp in collision fails, as in the thesis)")
     b.add_argument("--json", action="store_true", help="print the row as one JSON object")
 
     p = sub.add_parser("run", help="run a learnt controller on a simulated robot")

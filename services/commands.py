@@ -402,7 +402,7 @@ def train_grasp_cmd(args: argparse.Namespace) -> int:
     if args.components is not None and args.components < 1:
         raise PbdlabError(f"--components must be ≥ 1, got {args.components}")
     report = train_grasp(args.data, args.out, seed=args.seed, n_components=args.components,
-                         progress=_err)
+                         sigma=args.sigma, progress=_err)
     sel = report.get("selection")
     cv = "" if sel is None else (f"; 5-fold CV best K={sel['cv_best']} "
                                  f"({'agrees' if sel['cv_agrees'] else 'differs'})")
@@ -507,17 +507,25 @@ def _compound_planner(path: Path, primitives: Path | None) -> tuple[Any, dict[st
 
 def cmd_bench(args: argparse.Namespace) -> int:
     from services.sim.grasp_exec import bench_plans
-    from services.sim.grasp_world import ObjectSpec
+    from services.sim.grasp_world import GraspWorldConfig, ObjectSpec
     from services.trainer.grasp import load_grasp_model
 
     if args.queries < 1:
         raise PbdlabError(f"--queries must be ≥ 1, got {args.queries}")
+    if args.sigma is not None and not args.sigma > 0:
+        raise PbdlabError(f"--sigma must be > 0, got {args.sigma}")
+    if not 0.0 <= args.approach_cm <= 20.0:
+        raise PbdlabError(f"--approach-cm must be in [0, 20], got {args.approach_cm}")
     loaded = load_grasp_model(args.model)
+    if args.sigma is not None:
+        loaded.model.sigma = args.sigma
     metrics = loaded.manifest.get("metrics", {})
     spec = ObjectSpec.from_dict(loaded.object_spec)
     row = bench_plans(spec, loaded.model, args.queries, seed=args.seed, jobs=max(1, args.jobs),
                       lift=not args.no_lift, training_size=metrics.get("training_size"),
-                      training_epsilon_mean=metrics.get("training_quality_mean"))
+                      training_epsilon_mean=metrics.get("training_quality_mean"),
+                      config=GraspWorldConfig(approach_m=args.approach_cm / 100.0))
+    row["sigma"] = float(loaded.model.sigma)
     if args.json:
         print(json.dumps(row))
         return 0
@@ -534,8 +542,11 @@ def grasp_row_lines(row: dict[str, Any]) -> list[str]:
             f"{pct(row['projected_rate'])} projected)",
             f"  Number of training data          {row['training_size']}",
             f"  Average grasp quality (train)    {row['training_epsilon_mean']:.4f}",
-            f"  Number of Gaussians              {row['components']}",
-            f"  Force-closure grasp found        {pct(row['force_closure_rate'])}",
+            f"  Number of Gaussians              {row['components']} "
+            f"(cut-off {row.get('sigma', 1.0):g} σ)",
+            f"  Force-closure grasp found        {pct(row['force_closure_rate'])}"
+            + (f" ({pct(row['force_closure_rate_as_planned'])} without the guarded "
+               f"approach of {100 * row['approach_m']:g} cm)" if row.get("approach_m") else ""),
             f"  Lifted 10 cm and held 1 s        {pct(row['lift_rate'])}",
             f"  Average grasp quality (result)   {row['result_epsilon_mean']:.4f}",
             f"  Mean of computation time         {row['plan_us_mean'] / 1e3:.4f} ms "

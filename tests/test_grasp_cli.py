@@ -126,6 +126,12 @@ def test_bench_plans_and_executes_and_prints_the_table_3_1_row(models: Models) -
         assert 0.0 <= row[key] <= 1.0
     assert row["lift_rate"] <= 1.0 - row["collision_rate"] + 1e-12  # no lift from a collision
     assert row["plan_us_median"] > 0 and row["plan_us_p99"] >= row["plan_us_median"]
+    assert row["sigma"] == 1.0 and row["approach_m"] == 0.0
+    assert row["force_closure_rate_as_planned"] == row["force_closure_rate"]
+    assert row["backed_off_rate"] == 0.0
     text = run_cli("bench", "grasp", "--model", str(models.cylinder), "--queries", "10",
-                   "--no-lift", timeout=300)
+                   "--no-lift", "--sigma", "0.25", "--approach-cm", "3", timeout=300)
     assert text.returncode == 0 and "Force-closure grasp found" in text.stdout
+    assert "cut-off 0.25 σ" in text.stdout and "guarded approach of 3 cm" in text.stdout
+    bad = run_cli("bench", "grasp", "--model", str(models.cylinder), "--sigma", "0")
+    assert bad.returncode == 2 and "--sigma must be > 0" in bad.stderr

@@ -14,6 +14,7 @@ from learning.superquadric import inside_outside
 from services.sim.grasp_data import generate, read_dataset, write_dataset
 from services.sim.grasp_world import (
     GraspWorld,
+    GraspWorldConfig,
     ObjectSpec,
     superquadric_surface,
 )
@@ -108,3 +109,22 @@ def test_generation_on_a_cylinder_keeps_force_closure_grasps_for_a_seed(tmp_path
     back = read_dataset(write_dataset(tmp_path / "cyl", a))
     np.testing.assert_array_equal(back.quat_wxyz, a.quat_wxyz)
     assert back.spec == CYLINDER and back.n_tried == 240
+
+
+def test_guarded_approach_stops_a_penetrating_hand_at_first_contact() -> None:
+    # From above, the open hand clears the cylinder's top from about 10.6 cm up.
+    pose = np.array([0.0, 0.0, 0.10])
+    with GraspWorld() as strict:
+        strict.set_object(CYLINDER)
+        assert strict.try_grasp(pose, FROM_ABOVE, 0.0).in_collision
+    with GraspWorld(GraspWorldConfig(approach_m=0.05)) as guarded:
+        guarded.set_object(CYLINDER)
+        r = guarded.try_grasp(pose, FROM_ABOVE, 0.0)
+        assert not r.in_collision
+        assert 0.004 <= r.backed_off_m <= 0.012
+        np.testing.assert_allclose(r.hand_position_m, [0.0, 0.0, 0.10 + r.backed_off_m])
+        # first contact: a millimetre and a half further in, it penetrates
+        guarded._place(r.hand_position_m - [0.0, 0.0, 0.0015], FROM_ABOVE, 0.0, np.zeros(3))
+        assert guarded.in_collision()
+        # deeper than the allowed approach: still a collision
+        assert guarded.try_grasp(np.array([0.0, 0.0, 0.05]), FROM_ABOVE, 0.0).in_collision

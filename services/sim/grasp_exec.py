@@ -37,6 +37,7 @@ __all__ = ["GAP_RANGE_M", "Outcome", "Planner", "bench_plans", "draw_queries", "
 GAP_RANGE_M = (0.03, 0.50)  # §3.3: initial hand 3–50 cm from the object surface
 _CHUNK = 10  # executions per task sent to a worker
 _WARMUP = 20  # untimed single plans before timing
+_COLUMNS = 10  # per execution, see _rows
 
 
 @dataclass(frozen=True)
@@ -51,6 +52,7 @@ class Outcome:
     lifted: bool | None
     n_contacts: int
     theta_rad: np.ndarray
+    backed_off_m: float = 0.0
 
 
 class _Plans(Protocol):
@@ -86,7 +88,7 @@ def execute(world: GraspWorld, position: np.ndarray, quat_wxyz: np.ndarray, thet
     if lift and not r.in_collision:
         lifted = world.lift_test(r) if n else False
     return Outcome(bool(r.in_collision), float(eps), bool(not r.in_collision and eps > 0),
-                   lifted, n, r.theta_rad)
+                   lifted, n, r.theta_rad, r.backed_off_m)
 
 
 def draw_queries(world: GraspWorld, n: int, rng: np.random.Generator,
@@ -116,13 +118,15 @@ def _init_worker(spec: ObjectSpec, config: GraspWorldConfig) -> None:
 
 
 def _rows(world: GraspWorld, task: _Task) -> np.ndarray:
-    """Rows (k, 9): in_collision, ε, force closure, lifted (−1 unknown), contacts, θ (4)."""
+    """Rows (k, 10): in_collision, ε, force closure, lifted (−1 unknown), contacts, θ (4),
+    back-off of the guarded approach (m)."""
     pos, quat, theta, mu, n_edges, lift = task
-    out = np.zeros((len(pos), 9))
+    out = np.zeros((len(pos), _COLUMNS))
     for i in range(len(pos)):
         o = execute(world, pos[i], quat[i], theta[i], mu=mu, n_edges=n_edges, lift=lift)
         out[i] = [o.in_collision, o.epsilon, o.force_closure,
-                  -1 if o.lifted is None else o.lifted, o.n_contacts, *o.theta_rad]
+                  -1 if o.lifted is None else o.lifted, o.n_contacts, *o.theta_rad,
+                  o.backed_off_m]
     return out
 
 
@@ -193,8 +197,9 @@ def bench_plans(
         with mp.get_context("spawn").Pool(jobs, _init_worker, (spec, config)) as pool:
             parts = list(pool.imap(_worker_rows, tasks))
     execute_s = time.perf_counter() - t0
-    rows = np.vstack(parts) if parts else np.zeros((0, 9))
+    rows = np.vstack(parts) if parts else np.zeros((0, _COLUMNS))
     fc = rows[:, 2] > 0
+    as_planned = rows[:, 9] == 0
     lifted = rows[:, 3] > 0
     feasible = getattr(plans, "feasible", None)
     n = max(len(rows), 1)
@@ -206,6 +211,9 @@ def bench_plans(
         "lift_rate": float(lifted.sum() / n) if lift else None,
         "lift_rate_of_force_closure": float(lifted[fc].mean()) if lift and fc.any() else None,
         "collision_rate": float((rows[:, 0] > 0).sum() / n),
+        "approach_m": config.approach_m,
+        "force_closure_rate_as_planned": float((fc & as_planned).sum() / n),
+        "backed_off_rate": float((~as_planned).sum() / n),
         "training_epsilon_mean": training_epsilon_mean,
         "result_epsilon_mean": float(rows[fc, 1].mean()) if fc.any() else 0.0,
         "plan_us_median": float(np.median(plan_us)),

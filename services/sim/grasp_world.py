@@ -239,6 +239,11 @@ class GraspWorldConfig:
     lift_s: float = 1.0
     hold_s: float = 1.0
     slip_tol_m: float = 0.02  # the object may move this far in the hand frame and still pass
+    # Guarded approach: a placed hand that penetrates the object is backed off along its
+    # approach axis (−z of the palm frame) to the first free pose, at most this far; 0 keeps
+    # the thesis' rule that a planned grasp in collision fails.
+    approach_m: float = 0.0
+    approach_resolution_m: float = 0.001
 
 
 @dataclass(frozen=True)
@@ -257,6 +262,7 @@ class GraspResult:
     contact_normals: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     contact_forces_n: np.ndarray = field(default_factory=lambda: np.zeros(0))
     contact_links: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    backed_off_m: float = 0.0  # how far the guarded approach stopped short of the plan, m
 
     @property
     def n_fingers_in_contact(self) -> int:
@@ -325,6 +331,11 @@ def _xyzw(q_wxyz: np.ndarray) -> list[float]:
     return [x, y, z, w]
 
 
+def _palm_axis(q_wxyz: np.ndarray) -> np.ndarray:
+    """The approach axis (the palm frame's z, unit) of a hand at orientation ``q_wxyz``."""
+    return np.array(p.getMatrixFromQuaternion(_xyzw(q_wxyz))).reshape(3, 3)[:, 2]
+
+
 class GraspWorld:
     """The hand and one object in a private pybullet DIRECT client; a context manager.
 
@@ -338,7 +349,6 @@ class GraspWorld:
     def __init__(self, config: GraspWorldConfig | None = None) -> None:
         self.config = config or GraspWorldConfig()
         self.client = p.connect(p.DIRECT)
-        self._tmp = tempfile.TemporaryDirectory(prefix="pbdlab_grasp_")
         c = self.client
         p.setTimeStep(self.config.time_step_s, physicsClientId=c)
         # Sorted contact pairs: without it the solver order, and so a grasp's outcome, depends
@@ -364,7 +374,6 @@ class GraspWorld:
         if self.client >= 0:
             p.disconnect(self.client)
             self.client = -1
-            self._tmp.cleanup()
 
     def __enter__(self) -> GraspWorld:
         return self
@@ -398,27 +407,36 @@ class GraspWorld:
             self._shape = p.createCollisionShape(p.GEOM_SPHERE, radius=s[0], physicsClientId=c)
             self.rho_m = float(s[0])
         elif spec.kind == "compound":
-            self._shape, self.rho_m = self._compound_shape(spec.parts)
+            # Generated meshes live only until pybullet has read them: a pool worker's world is
+            # never closed, and nothing may be left in the temporary folder.
+            with tempfile.TemporaryDirectory(prefix="pbdlab_grasp_") as tmp:
+                self._shape, self.rho_m = self._compound_shape(spec.parts, Path(tmp))
         else:
-            path, scale, verts = self._mesh_file(spec)
-            lo, hi = verts.min(axis=0), verts.max(axis=0)
-            centre = 0.5 * (lo + hi)
-            self.frame_offset_m = centre
-            self.rho_m = float(np.max(np.linalg.norm(verts - centre, axis=1)))
-            self._shape = p.createCollisionShape(
-                p.GEOM_MESH, fileName=str(path), meshScale=[scale] * 3,
-                collisionFramePosition=(-centre).tolist(), physicsClientId=c)
+            with tempfile.TemporaryDirectory(prefix="pbdlab_grasp_") as tmp:
+                self._mesh_shape(spec, Path(tmp))
         self.object = self._make_body(mass_kg=0.0)
 
-    def _mesh_file(self, spec: ObjectSpec) -> tuple[Path, float, np.ndarray]:
-        """Mesh path, scale and scaled vertices (v, 3), m, for a mesh or superquadric."""
+    def _mesh_shape(self, spec: ObjectSpec, tmp: Path) -> None:
+        """Collision shape of a mesh or superquadric, centred on its bounding box."""
+        path, scale, verts = self._mesh_file(spec, tmp)
+        lo, hi = verts.min(axis=0), verts.max(axis=0)
+        centre = 0.5 * (lo + hi)
+        self.frame_offset_m = centre
+        self.rho_m = float(np.max(np.linalg.norm(verts - centre, axis=1)))
+        self._shape = p.createCollisionShape(
+            p.GEOM_MESH, fileName=str(path), meshScale=[scale] * 3,
+            collisionFramePosition=(-centre).tolist(), physicsClientId=self.client)
+
+    def _mesh_file(self, spec: ObjectSpec, tmp: Path) -> tuple[Path, float, np.ndarray]:
+        """Mesh path, scale and scaled vertices (v, 3), m, for a mesh or superquadric; a
+        generated mesh is written under ``tmp``."""
         if spec.kind == "mesh":
             rel, scale = MESHES[spec.mesh]
             path = Path(pybullet_data.getDataPath()) / rel
             return path, scale, scale * _read_obj_vertices(path)
         a = (spec.size_m[0], spec.size_m[1], spec.size_m[2])
         verts, tris = superquadric_surface(a, spec.exponents)
-        path = Path(self._tmp.name) / f"{spec.name}.obj"
+        path = tmp / f"{spec.name}.obj"
         _write_obj(path, verts, tris)
         if max(spec.exponents) > 2.0:
             # Concave: decompose, so it can be dynamic in the lift test (see module doc).
@@ -427,7 +445,7 @@ class GraspWorld:
             path = out
         return path, 1.0, verts
 
-    def _compound_shape(self, parts: tuple[Part, ...]) -> tuple[int, float]:
+    def _compound_shape(self, parts: tuple[Part, ...], tmp: Path) -> tuple[int, float]:
         """One collision shape array of the parts and ρ, m (from the superquadric surfaces,
         which for the flat exponents of boxes reach their corners to within a mm)."""
         kw: dict[str, list[Any]] = {k: [] for k in (
@@ -445,7 +463,7 @@ class GraspWorld:
                 shape, radius = p.GEOM_SPHERE, s[0]
             else:
                 verts, tris = superquadric_surface(part.semi_axes_m, part.exponents)
-                path = Path(self._tmp.name) / f"part{i}_{part.name}.obj"
+                path = tmp / f"part{i}_{part.name}.obj"
                 _write_obj(path, verts, tris)
                 shape, fname = p.GEOM_MESH, str(path)
             for key, value in (("shapeTypes", shape), ("radii", radius), ("halfExtents", half),
@@ -541,9 +559,16 @@ class GraspWorld:
         pos = np.asarray(hand_position_m, dtype=float)
         quat = np.asarray(hand_quat_wxyz, dtype=float)
         quat = quat / np.linalg.norm(quat)
-        self._place(pos, quat, spread_rad, np.full(3, cfg.open_flex_rad))
+        open_flex = np.full(3, cfg.open_flex_rad)
+        self._place(pos, quat, spread_rad, open_flex)
+        backed = 0.0
         if self.in_collision():
-            return GraspResult(pos, quat, np.r_[spread_rad, np.full(3, cfg.open_flex_rad)], True)
+            free = self._guarded_approach(pos, quat, spread_rad)
+            if free is None:
+                return GraspResult(pos, quat, np.r_[spread_rad, open_flex], True)
+            backed = free
+            pos = pos - backed * _palm_axis(quat)
+            self._place(pos, quat, spread_rad, open_flex)
         p.setGravity(0, 0, 0, physicsClientId=c)
         still = np.zeros(3, dtype=int)
         for _ in range(int(cfg.max_close_s / cfg.time_step_s)):
@@ -556,7 +581,30 @@ class GraspWorld:
         flex = np.array([s[0] for s in p.getJointStates(self.hand, self._flex,
                                                          physicsClientId=c)])
         theta = np.r_[p.getJointState(self.hand, self._spread[0], physicsClientId=c)[0], flex]
-        return GraspResult(pos, quat, theta, False, *self._contacts())
+        return GraspResult(pos, quat, theta, False, *self._contacts(), backed_off_m=backed)
+
+    def _guarded_approach(self, pos: np.ndarray, quat: np.ndarray,
+                          spread: float) -> float | None:
+        """The least back-off (m) along the approach axis that frees the placed open hand,
+        to ``approach_resolution_m``: a hand moved in along its approach axis stops there at
+        first contact. None if ``approach_m`` of back-off does not free it."""
+        cfg = self.config
+        if cfg.approach_m <= 0:
+            return None
+        axis = _palm_axis(quat)
+        flex = np.full(3, cfg.open_flex_rad)
+
+        def free(d: float) -> bool:
+            self._place(pos - d * axis, quat, spread, flex)
+            return not self.in_collision()
+
+        if not free(cfg.approach_m):
+            return None
+        lo, hi = 0.0, cfg.approach_m  # in collision at lo, free at hi
+        while hi - lo > cfg.approach_resolution_m:
+            mid = 0.5 * (lo + hi)
+            lo, hi = (lo, mid) if free(mid) else (mid, hi)
+        return hi
 
     def _contacts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         p.performCollisionDetection(physicsClientId=self.client)

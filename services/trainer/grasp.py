@@ -48,8 +48,15 @@ class GraspModelFile:
 
 
 def train_grasp(data: Path, out: Path, *, seed: int = 0, n_components: int | None = None,
+                sigma: float = 1.0,
                 progress: Callable[[str], None] | None = None) -> dict[str, Any]:
-    """Fit a grasp GMM on the dataset folder ``data`` (``pbdlab sim grasps``); write ``out``."""
+    """Fit a grasp GMM on the dataset folder ``data`` (``pbdlab sim grasps``); write ``out``.
+
+    ``sigma`` is the membership cut-off in standard deviations that planning projects onto
+    (Eqs. 3.13–3.17; the thesis' 1).
+    """
+    if not sigma > 0:
+        raise PbdlabError(f"--sigma must be > 0, got {sigma}")
     from services.sim.grasp_data import read_dataset
 
     tick = progress or (lambda _s: None)
@@ -69,7 +76,7 @@ def train_grasp(data: Path, out: Path, *, seed: int = 0, n_components: int | Non
     tick(f"read {ds.n_kept} grasps of {ds.spec.name}")
     t0 = time.perf_counter()
     X = np.column_stack([ds.h_m, quat_to_o6(ds.quat_wxyz), ds.theta_rad])
-    model = GraspModel(n_components, random_state=seed).fit(X)
+    model = GraspModel(n_components, sigma=sigma, random_state=seed).fit(X)
     fit_s = time.perf_counter() - t0
     tick(f"fitted K={model.n_components_} in {fit_s:.1f} s")
     sel = model.selection_
@@ -87,7 +94,7 @@ def train_grasp(data: Path, out: Path, *, seed: int = 0, n_components: int | Non
     data_sha = file_sha256(data / "arrays.npz")
     info = {"trained_on": [{"file": str(data / "arrays.npz"), "sha256": data_sha}],
             "object": ds.spec.to_dict(), "hand_urdf_sha256": hand_sha256(),
-            "parameters": {"seed": seed, "n_components": n_components},
+            "parameters": {"seed": seed, "n_components": n_components, "sigma": sigma},
             "metrics": {k: v for k, v in report.items() if k != "selection"}}
     write_artifact(Path(out), kind=GRASP_KIND, version=GRASP_VERSION,
                    arrays=model.to_arrays(), info=info,
