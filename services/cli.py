@@ -33,6 +33,26 @@ def _setup(text: str) -> str:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
+def _any_setup(text: str) -> str:
+    from services.sim.worlds import check_setup
+
+    try:
+        return check_setup(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _box_setups(text: str) -> tuple[str, ...]:
+    from services.sim.boxes import BOX_SETUPS, is_box_setup
+
+    out = tuple(s.strip() for s in text.split(",") if s.strip())
+    for s in out:
+        if not is_box_setup(s):
+            raise argparse.ArgumentTypeError(f"unknown box task {s!r}; expected some of "
+                                             f"{', '.join(BOX_SETUPS)}")
+    return out
+
+
 def _setups(text: str) -> tuple[str, ...]:
     return tuple(_setup(s.strip()) for s in text.split(",") if s.strip())
 
@@ -78,13 +98,15 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("sensors", help="run simulated sensor processes")
     dev = p.add_subparsers(dest="device", required=True, metavar="DEVICE")
     r = dev.add_parser("rig", help="announce one demonstration and run its devices")
-    r.add_argument("--setup", type=_setup, required=True,
+    r.add_argument("--setup", type=_any_setup, required=True,
                    help="bottle/cap setup: b1c3 b2c3 b3c1 b3c2 b3c3 b3c4 b4c3 (Table 4.1), "
-                        "or the novel b5c5 b6c3")
+                        "or the novel b5c5 b6c3; or a box task (Kinect only): box_small "
+                        "box_big box_low box_high")
     _add_world(r)
     r.add_argument("--rig", default="bench1", help="rig name in the key expressions")
-    r.add_argument("--devices", default="ft,mocap,tactile,kinect",
-                   help="devices to run in this process ('none' for none)")
+    r.add_argument("--devices", default=None,
+                   help="devices to run in this process (default: every device that watches "
+                        "the setup, ft,mocap,tactile,kinect or kinect; 'none' for none)")
     r.add_argument("--external", default="",
                    help="devices running in other processes to wait for, e.g. ft,mocap")
     r.add_argument("--wait-subscribers", type=float, default=0.0, metavar="S",
@@ -123,6 +145,20 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--setups", type=_setups, default=None,
                    help="comma-separated setups (default the seven of Table 4.1)")
     c.add_argument("--trials", type=int, default=3, help="trials per setup (default 3)")
+    _add_world(c, trial=False)
+    c = kind.add_parser(
+        "boxes", help="bimanual box grasps seen by the Kinect (thesis §5.3), a raw file per "
+                      "trial",
+        description="A person grasps and lifts a box with both hands from the Ψ pose: the "
+                    "smallest (20 cm) and biggest (40 cm) box on an 84 cm stand, and a box "
+                    "at 70 cm and at 150 cm. The Kinect process publishes the skeleton at "
+                    "about 30 Hz over zenoh (its own clock, noise, glitches, drops) and a "
+                    "recorder writes <task>_t<trial>.raw.mcap.")
+    c.add_argument("--out", type=Path, required=True, help="dataset folder")
+    c.add_argument("--setups", type=_box_setups, default=None,
+                   help="comma-separated box tasks (default box_small,box_big,box_low,"
+                        "box_high)")
+    c.add_argument("--trials", type=int, default=5, help="trials per task (default 5)")
     _add_world(c, trial=False)
 
     p = sub.add_parser(
@@ -183,6 +219,92 @@ def build_parser() -> argparse.ArgumentParser:
                    help="membership cut-off in standard deviations that planning projects "
                         "onto (default 1, the thesis')")
     t.add_argument("--seed", type=int, default=0, help="seed of the fit (default 0)")
+
+    t = kind.add_parser(
+        "mimesis", help="learn motion primitives from box demonstrations (thesis ch. 5)",
+        description="Reads every *.raw.mcap in DIR (pbdlab collect boxes), converts the "
+                    "Kinect skeleton to 8 arm angles at 30 Hz, filters each demonstration at "
+                    "1, 5 and 10 Hz, fits one left-to-right HMM (one full-covariance Gaussian "
+                    "per state) per primitive with Baum-Welch, and places the HMMs in a 3-D "
+                    "proto-symbol space (Bhattacharyya distances, classical MDS refined by "
+                    "SMACOF). 5-fold cross-validation of the state count is reported.")
+    t.add_argument("source", type=Path, help="folder of raw box recordings")
+    t.add_argument("--out", type=Path, required=True, help="model folder to write")
+    t.add_argument("--states", default="10",
+                   help="states per HMM, or 'auto' for the cross-validated choice "
+                        "(default 10, the thesis')")
+    t.add_argument("--no-cv", action="store_true",
+                   help="skip the cross-validation of the state count (faster)")
+    t.add_argument("--seed", type=int, default=0, help="seed of the fits (default 0)")
+
+    p = sub.add_parser("mimesis", help="use a mimesis model: generate, recognise, command, "
+                                       "effects")
+    act = p.add_subparsers(dest="action", required=True, metavar="ACTION")
+    m = act.add_parser("generate", help="generate a motion from a mixture of proto-symbols",
+                       description="Interpolates the primitives' HMMs (Eqs. 5.5-5.11), "
+                                   "samples 100 motions and averages them after time "
+                                   "normalisation (Eq. 5.12). Coefficients must sum to 1 and "
+                                   "be ≥ 0 unless --extrapolate.")
+    m.add_argument("--model", type=Path, required=True, help="model folder (pbdlab train "
+                                                               "mimesis)")
+    m.add_argument("--mix", required=True, metavar="NAME=C,...",
+                   help="mixture, e.g. small=0.3,big=0.7 (unnamed primitives get 0)")
+    m.add_argument("--extrapolate", action="store_true",
+                   help="allow negative coefficients (feasibility not guaranteed, §5.2.3)")
+    m.add_argument("--out", type=Path, default=None,
+                   help="CSV of the motion: t_s and the 8 arm angles, rad")
+    m.add_argument("--rrd", type=Path, default=None,
+                   help="Rerun file: proto-symbol space and the motion beside the primitives'")
+    m.add_argument("--seed", type=int, default=0, help="seed of the sampling (default 0)")
+    m.add_argument("--json", action="store_true", help="print a JSON summary")
+    m = act.add_parser("recognize", help="name an unseen demonstration by its nearest "
+                                         "proto-symbol",
+                       description="Fits an HMM to the recording's filtered motion, places it "
+                                   "in the proto-symbol space by its Bhattacharyya distances "
+                                   "to the known HMMs and names the nearest proto-symbol.")
+    m.add_argument("--model", type=Path, required=True, help="model folder")
+    m.add_argument("recording", type=Path, help="raw MCAP recording with a Kinect stream")
+    m.add_argument("--json", action="store_true", help="print the result as JSON")
+    from learning.motion_words import GRAMMAR
+
+    m = act.add_parser("command", help="correct a motion in words",
+                       formatter_class=argparse.RawDescriptionHelpFormatter,
+                       description="Moves the mixing coefficients towards the proto-symbol "
+                                   "the words name and generates the corrected motion.\n\n"
+                                   + GRAMMAR)
+    m.add_argument("--model", type=Path, required=True, help="model folder")
+    m.add_argument("--from", dest="start", required=True, metavar="NAME=C,...",
+                   help="the mixture being corrected, e.g. small=1")
+    m.add_argument("sentence", help='the command, e.g. "not high enough, go higher to grasp"')
+    m.add_argument("--out", type=Path, default=None, help="CSV of the corrected motion")
+    m.add_argument("--seed", type=int, default=0, help="seed of the sampling (default 0)")
+    m.add_argument("--json", action="store_true", help="print the result as JSON")
+    m = act.add_parser("effects", help="measure what box each mixture lifts (Tables 5.1, 5.3)",
+                       description="For coefficients 1, 0.8, 0.5, 0.2, 0 of the first "
+                                   "primitive of --pair, generates the motion and executes it "
+                                   "on the two-arm robot against boxes of nearby sizes (or "
+                                   "heights) until the range it lifts and holds is found; "
+                                   "writes CSV: the two primitive names, then effect (cm: box "
+                                   "length, or box centre height above the ground; empty "
+                                   "where nothing was lifted).")
+    m.add_argument("--model", type=Path, required=True, help="model folder")
+    m.add_argument("--pair", required=True, metavar="A,B", help="two primitives, e.g. "
+                                                                 "small,big")
+    m.add_argument("--effect", choices=("size", "height"), default=None,
+                   help="what to measure (default: size for small/big, height for low/high)")
+    m.add_argument("--out", type=Path, required=True, help="effects CSV to write")
+    m.add_argument("--seed", type=int, default=0, help="seed of the sampling (default 0)")
+    m = act.add_parser("coefficient", help="infer the mixture for a wanted effect",
+                       description="Fits effect = a + b·c (first-order regression, §5.2.5) "
+                                   "to an effects table and solves it for --target. A target "
+                                   "outside the measured range needs --extrapolate.")
+    m.add_argument("--effects", type=Path, required=True, help="effects CSV")
+    m.add_argument("--target", type=float, required=True,
+                   help="wanted effect, in the table's unit (cm)")
+    m.add_argument("--extrapolate", action="store_true",
+                   help="allow coefficients outside [0, 1] (with a warning)")
+    m.add_argument("--json", action="store_true",
+                   help="print {primitive: coefficient} as JSON")
 
     p = sub.add_parser("sim", help="simulate data that no demonstration gives")
     kind = p.add_subparsers(dest="what", required=True, metavar="WHAT")
@@ -270,6 +392,26 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--rig", default="robot1", help="rig name in the key expressions")
     r.add_argument("--seed", type=int, default=0, help="sensor-noise seed (default 0)")
     _add_transport(r)
+    r = kind.add_parser(
+        "boxes", help="lift a box of a given size or height with a generated motion (§5.3)",
+        description="Infers the mixing coefficients for the wanted box from an effects table "
+                    "(pbdlab mimesis effects; measured now and kept in the model folder if "
+                    "none is given), generates the motion and executes it on the two-arm "
+                    "robot in pybullet. Success: the box lifted at least 5 cm and held 1 s "
+                    "without slipping.")
+    r.add_argument("--model", type=Path, required=True, help="model folder (pbdlab train "
+                                                               "mimesis)")
+    want = r.add_mutually_exclusive_group(required=True)
+    want.add_argument("--size", type=float, help="box length between the hands, m")
+    want.add_argument("--height", type=float, help="box centre height above the ground, m")
+    r.add_argument("--effects", type=Path, default=None,
+                   help="effects CSV of the pair (default: MODEL/effects/size.csv or "
+                        "height.csv, measured if missing)")
+    r.add_argument("--extrapolate", action="store_true",
+                   help="allow a box outside the measured range (feasibility not guaranteed)")
+    r.add_argument("--rrd", type=Path, default=None, help="write a Rerun file of the run")
+    r.add_argument("--seed", type=int, default=0, help="seed of the sampling (default 0)")
+    r.add_argument("--json", action="store_true", help="print the result as one JSON object")
 
     p = sub.add_parser("view", help="show a recording in Rerun, or convert it to .rrd")
     p.add_argument("file", type=Path, help="MCAP recording")

@@ -8,7 +8,7 @@ import signal
 import subprocess
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -16,7 +16,9 @@ from mcap.reader import make_reader
 from tqdm import tqdm
 
 from recorder.errors import PbdlabError
-from services.sim.bottle import TRAINING_SETUPS, make_demonstration, parse_setup
+from services.sim.bottle import TRAINING_SETUPS
+from services.sim.boxes import BOX_SETUPS
+from services.sim.worlds import check_setup, make_world
 from services.transport import free_loopback_endpoint
 
 RECORDER_READY_TIMEOUT_S = 60.0
@@ -123,7 +125,7 @@ def collect_trial(cfg: CollectConfig, setup: str, trial: int) -> TrialResult:
         _end(rig)
         _end(rec)
     stats = read_stats(path)
-    demo = make_demonstration(setup, trial, cfg.seed)
+    demo = make_world(setup, trial, cfg.seed)
     return TrialResult(f"{setup}_t{trial}", path, int(stats["messages"]), int(stats["gaps"]),
                        dict(stats["missing"]), time.monotonic() - t0, demo.duration_s)
 
@@ -139,8 +141,23 @@ def read_stats(path: Path) -> dict[str, Any]:
 
 def collect_bottle(cfg: CollectConfig) -> CollectResult:
     """Collect setups × trials with a progress bar; one raw file per trial."""
+    return collect(cfg)
+
+
+def collect_boxes(cfg: CollectConfig) -> CollectResult:
+    """The box tasks of thesis §5.3 (Kinect only): ``cfg.setups`` default all four."""
+    if cfg.setups == TRAINING_SETUPS:
+        cfg = replace(cfg, setups=BOX_SETUPS)
+    return collect(cfg)
+
+
+def collect(cfg: CollectConfig) -> CollectResult:
+    """Collect ``cfg.setups`` × trials, either kind of world, with a progress bar."""
     for s in cfg.setups:
-        parse_setup(s)
+        try:
+            check_setup(s)
+        except ValueError as exc:
+            raise CollectError(str(exc)) from None
     if cfg.trials < 1:
         raise CollectError(f"--trials must be at least 1, got {cfg.trials}")
     try:

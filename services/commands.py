@@ -24,11 +24,14 @@ def _devices(text: str) -> tuple[str, ...]:
 
 def cmd_sensors(args: argparse.Namespace) -> int:
     from services.sensors.rig import DeviceNode, RigConfig, run_rig
+    from services.sim.worlds import world_devices
 
     with open_session(_transport(args)) as session:
         if args.device == "rig":
+            here = (world_devices(args.setup) if args.devices is None
+                    else _devices(args.devices))
             cfg = RigConfig(setup=args.setup, trial=args.trial, seed=args.seed,
-                            speed=args.speed, rig=args.rig, devices=_devices(args.devices),
+                            speed=args.speed, rig=args.rig, devices=here,
                             external=_devices(args.external),
                             wait_subscribers_s=args.wait_subscribers)
             result = run_rig(session, cfg, status=_err)
@@ -109,11 +112,11 @@ def cmd_recover(args: argparse.Namespace) -> int:
 
 
 def cmd_collect(args: argparse.Namespace) -> int:
-    from services.collect import CollectConfig, collect_bottle
+    from services.collect import CollectConfig, collect_bottle, collect_boxes
 
     cfg = CollectConfig(out=args.out, trials=args.trials, speed=args.speed, seed=args.seed,
                         **({"setups": args.setups} if args.setups else {}))
-    result = collect_bottle(cfg)
+    result = collect_boxes(cfg) if args.task == "boxes" else collect_bottle(cfg)
     for line in result.lines():
         print(line)
     return 0 if result.ok else 1
@@ -316,6 +319,10 @@ def align_summary(report: dict[str, object]) -> list[str]:
 def cmd_train(args: argparse.Namespace) -> int:
     if args.model == "grasp":
         return train_grasp_cmd(args)
+    if args.model == "mimesis":
+        from services import mimesis_cmds
+
+        return mimesis_cmds.train(args)
     from tqdm import tqdm
 
     from services.trainer.mosaic import TrainConfig, train_mosaic
@@ -361,7 +368,17 @@ def mosaic_summary(report: dict[str, object], out: Path) -> str:
     return "\n".join(lines)
 
 
+def cmd_mimesis(args: argparse.Namespace) -> int:
+    from services import mimesis_cmds
+
+    return mimesis_cmds.mimesis(args)
+
+
 def cmd_run(args: argparse.Namespace) -> int:
+    if args.task == "boxes":
+        from services import mimesis_cmds
+
+        return mimesis_cmds.run_boxes(args)
     from services.controller.run import RunRequest, run_request
 
     if args.max_cycles < 1:

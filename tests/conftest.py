@@ -93,3 +93,27 @@ def trained_mosaic(tmp_path_factory: pytest.TempPathFactory) -> TrainedMosaic:
         res = run_cli(*args)
         assert res.returncode == 0, f"pbdlab {' '.join(args)}: {res.stderr[-2000:]}"
     return TrainedMosaic(raw, aligned, model, res.stdout)
+
+
+@dataclass(frozen=True)
+class TrainedMimesis:
+    raw: Path
+    model: Path
+    held_out: Path
+    train_stdout: str
+
+
+@pytest.fixture(scope="session")
+def trained_mimesis(tmp_path_factory: pytest.TempPathFactory) -> TrainedMimesis:
+    """Box demonstrations through the Kinect process and the recorder (``pbdlab collect
+    boxes``, 3 trials of each primitive, and trial 4 held out), ``train mimesis``: once per
+    test session (about 40 s)."""
+    root = tmp_path_factory.mktemp("mimesis")
+    raw, held, model = root / "raw", root / "held", root / "model"
+    for args in (("collect", "boxes", "--out", str(raw), "--speed", "max", "--trials", "3"),
+                 ("collect", "boxes", "--out", str(held), "--speed", "max", "--trials", "1",
+                  "--seed", "1"),
+                 ("train", "mimesis", str(raw), "--out", str(model))):
+        res = run_cli(*args)
+        assert res.returncode == 0, f"pbdlab {' '.join(args)}: {res.stderr[-2000:]}"
+    return TrainedMimesis(raw, model, held, res.stdout)

@@ -25,7 +25,8 @@ from recorder.capture import received_counts
 from recorder.errors import PbdlabError
 from services.sensors.messages import STREAMS, PreparedStream, prepare
 from services.sensors.player import declare_publisher, play, wait_matching
-from services.sim import bottle, devices
+from services.sim import devices
+from services.sim.worlds import World, check_setup, make_world, world_devices
 
 ALL_DEVICES = ("ft", "mocap", "tactile", "kinect")
 
@@ -66,9 +67,9 @@ class SessionPlan:
 
 
 @functools.lru_cache(maxsize=8)
-def demonstration(setup: str, trial: int, seed: int) -> bottle.Demonstration:
+def demonstration(setup: str, trial: int, seed: int) -> World:
     """The world of one session; every device and the session queryable share it."""
-    return bottle.make_demonstration(setup, trial, seed)
+    return make_world(setup, trial, seed)
 
 
 def prepare_device(plan: SessionPlan, device: str) -> list[PreparedStream]:
@@ -168,10 +169,16 @@ def run_rig(session: zenoh.Session, cfg: RigConfig,
 
     A set ``stop`` cuts the session short: STOP goes out at once with what was published.
     """
-    bottle.parse_setup(cfg.setup)
+    try:
+        check_setup(cfg.setup)
+    except ValueError as exc:
+        raise RigError(str(exc)) from None
+    watching = world_devices(cfg.setup)
     for d in (*cfg.devices, *cfg.external):
         if d not in STREAMS:
             raise RigError(f"unknown device {d!r}; expected some of {', '.join(ALL_DEVICES)}")
+        if d not in watching:
+            raise RigError(f"{cfg.setup} is watched only by {', '.join(watching)}, not {d}")
     say = status or (lambda _msg: None)
     t_start = time.monotonic()
     rig = cfg.rig
@@ -199,21 +206,25 @@ def run_rig(session: zenoh.Session, cfg: RigConfig,
         announcer.send(plan.event(schemas.SessionEvent.START, 0))
         say(f"session {plan.session_id} started")
         demo = demonstration(cfg.setup, cfg.trial, cfg.seed)
-        marker = _tap_marker(announcer, plan, float(demo.tap_times_s[0]))
+        # A world without taps (the box tasks) gets no tap marker.
+        marker = (_tap_marker(announcer, plan, float(demo.tap_times_s[0]))
+                  if len(demo.tap_times_s) else None)
         published: dict[str, int] = {}
         if cfg.devices:
             published.update(publish_device_session(session, plan, cfg.devices, announcer,
                                                     wait_subscribers_s=cfg.wait_subscribers_s,
                                                     stop=stop))
         if stop is not None and stop.is_set():
-            marker.cancel()
+            if marker is not None:
+                marker.cancel()
             announcer.send(plan.event(schemas.SessionEvent.STOP, 0, note="interrupted"))
             return RigResult(plan, published, time.monotonic() - t_start)
         budget = cfg.device_timeout_s + (demo.duration_s / cfg.speed if cfg.speed > 0 else 0)
         published.update(_wait_done(done, plan, cfg.external, budget))
-        marker.join()
+        if marker is not None:
+            marker.join()
         session_key = f"pbd/{rig}/session"
-        events = {session_key: 2 + len(cfg.devices),
+        events = {session_key: 1 + (marker is not None) + len(cfg.devices),
                   **{f"{session_key}/{d}": 1 for d in cfg.external}}
         # Zenoh buffers what a publisher put; STOP goes out only once every recorder that
         # was listening has filed every sample, so no process ends with data in flight.
@@ -405,6 +416,10 @@ class DeviceNode:
                 except queue.Empty:
                     continue
                 plan = SessionPlan.from_event(ev)
+                if self.device not in world_devices(plan.setup):
+                    say(f"{self.device}: {plan.session_id} is not watched by {self.device}; "
+                        f"skipped")
+                    continue
                 say(f"{self.device}: playing {plan.session_id}")
                 publish_device_session(self.session, plan, [self.device], announcer,
                                        wait_subscribers_s=self.wait_subscribers_s,

@@ -598,7 +598,8 @@ def _to_camera(p_world: np.ndarray) -> np.ndarray:
     return out
 
 
-def _as_times(t: np.ndarray) -> np.ndarray:
+def as_times(t: np.ndarray) -> np.ndarray:
+    """Times ``t`` as a 1-D float array, s; anything else is a ValueError."""
     arr = np.atleast_1d(np.asarray(t, dtype=float))
     if arr.ndim != 1:
         raise ValueError(f"expected a 1-D array of times in s, found shape {arr.shape}")
@@ -639,23 +640,23 @@ class Demonstration:
 
     def contact(self, t: np.ndarray) -> np.ndarray:
         """Whether the hand grips the cap (the turning stage), bool (n,)."""
-        t = _as_times(t)
+        t = as_times(t)
         return _active(self._plan.contact_start, self._plan.contact_end, t)[1]
 
     def cap_angle(self, t: np.ndarray) -> np.ndarray:
         """Accumulated cap rotation about the bottle axis, rad (n,), positive opening."""
-        return _cap_angle(self._plan, _as_times(t))
+        return _cap_angle(self._plan, as_times(t))
 
     def grip_force(self, t: np.ndarray) -> np.ndarray:
         """Total grip force on the cap, N (n,); zero outside contact."""
-        return _contact_state(self._plan, self.setup_spec.bottle, _as_times(t)).grip_n
+        return _contact_state(self._plan, self.setup_spec.bottle, as_times(t)).grip_n
 
     def wrench(self, t: np.ndarray) -> np.ndarray:
         """F/T reading (n, 6): Fx, Fy, Fz in N (Fz positive pushing down), Tx, Ty, Tz in N·m.
 
         Tz is the turning torque, positive opening; taps add push-down pulses to Fz.
         """
-        t = _as_times(t)
+        t = as_times(t)
         plan = self._plan
         state = _contact_state(plan, self.setup_spec.bottle, t)
         i = state.cycle
@@ -673,7 +674,7 @@ class Demonstration:
 
     def cap_pose(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Cap rigid body in mocap_world: translation (n, 3) m, quaternion (n, 4) x, y, z, w."""
-        t = _as_times(t)
+        t = as_times(t)
         plan = self._plan
         trans = np.tile(plan.cap_base, (len(t), 1))
         trans[:, 2] += _LIFT_HEIGHT_M * _smooth((t - plan.lift_time) / _LIFT_DURATION_S)
@@ -681,7 +682,7 @@ class Demonstration:
 
     def hand_pose(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Hand marker in mocap_world: translation (n, 3) m, quaternion (n, 4) x, y, z, w."""
-        t = _as_times(t)
+        t = as_times(t)
         return _hand_translation(self._plan, t), _yaw_quaternion(_hand_yaw(self._plan, t))
 
     def tactile(self, t: np.ndarray) -> np.ndarray:
@@ -689,7 +690,7 @@ class Demonstration:
 
         Over the contact patches Σ pressure × area × 1e-3 = grip force in N (kPa·mm² = mN).
         """
-        t = _as_times(t)
+        t = as_times(t)
         grip = self.grip_force(t)
         out = np.zeros((len(t), len(PATCH_NAMES)))
         idx = list(self.contact_patches)
@@ -702,7 +703,7 @@ class Demonstration:
 
     def skeleton(self, t: np.ndarray) -> np.ndarray:
         """Kinect joints (n, 11, 3) in the camera frame, m, ordered as ``JOINT_NAMES``."""
-        t = _as_times(t)
+        t = as_times(t)
         hand = _hand_translation(self._plan, t)
         elbow, wrist = _right_arm(hand)
         static = np.zeros((len(JOINT_NAMES), 3))

@@ -13,11 +13,13 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from enum import IntEnum
 from types import MappingProxyType
+from typing import cast
 
 import numpy as np
 
 from recorder.quaternion import quat_mul
 from services.sim.bottle import JOINT_NAMES, PATCH_AREA_MM2, PATCH_NAMES, Demonstration
+from services.sim.worlds import World, world_devices
 
 __all__ = [
     "DEVICES",
@@ -154,13 +156,13 @@ def _spec(device: str) -> DeviceSpec:
         raise ValueError(f"unknown device {device!r}; valid devices: {valid}") from None
 
 
-def _rng(demo: Demonstration, device: str, stream: int, *extra: int) -> np.random.Generator:
+def _rng(demo: World, device: str, stream: int, *extra: int) -> np.random.Generator:
     """Generator for (seed, trial, setup, device, stream, extra…); never Python ``hash()``."""
     keys = [demo.seed, demo.trial, demo.setup_spec.index, 10 * DEVICES.index(device) + stream]
     return np.random.default_rng(np.random.SeedSequence([*keys, *extra]))
 
 
-def device_clock(demo: Demonstration, device: str) -> DeviceClock:
+def device_clock(demo: World, device: str) -> DeviceClock:
     """The clock of ``device`` during ``demo``; deterministic per (device, setup, trial, seed)."""
     spec = _spec(device)
     rng = _rng(demo, device, 1)
@@ -243,7 +245,7 @@ def _tactile_values(
 
 
 def _kinect_values(
-    demo: Demonstration, spec: DeviceSpec, t: np.ndarray, rng: np.random.Generator
+    demo: World, spec: DeviceSpec, t: np.ndarray, rng: np.random.Generator
 ) -> dict[str, np.ndarray]:
     pos = demo.skeleton(t)
     pos += rng.normal(0.0, spec.position_noise_m, pos.shape)
@@ -261,12 +263,11 @@ _VALUES = {
     "ft": _ft_values,
     "mocap": _mocap_values,
     "tactile": _tactile_values,
-    "kinect": _kinect_values,
 }
 
 
 def sample_device(
-    demo: Demonstration, device: str, *, seed_offset: int = 0, clock: DeviceClock | None = None,
+    demo: World, device: str, *, seed_offset: int = 0, clock: DeviceClock | None = None,
     spec: DeviceSpec | None = None,
 ) -> DeviceSamples:
     """Sample ``demo`` over world time [0, ``demo.duration_s``] as ``device`` would.
@@ -276,6 +277,9 @@ def sample_device(
     ``spec`` replace the device's own (for sweeps over clocks and sensor noise).
     """
     spec = spec or _spec(device)
+    if device not in world_devices(demo.setup):
+        raise ValueError(f"{demo.setup} is watched only by {', '.join(world_devices(demo.setup))}"
+                         f", not by {device}")
     if int(seed_offset) != seed_offset or seed_offset < 0:
         raise ValueError(f"seed_offset must be an integer ≥ 0, found {seed_offset!r}")
     clock = clock or device_clock(demo, device)
@@ -288,7 +292,8 @@ def sample_device(
         t_s=t,
         seq=np.flatnonzero(~drop).astype(np.uint64),
         clock_ns=_stamps_ns(clock, t, rng),
-        values=_VALUES[device](demo, spec, t, rng),
+        values=(_kinect_values(demo, spec, t, rng) if device == "kinect"
+                else _VALUES[device](cast(Demonstration, demo), spec, t, rng)),
         dropped=int(drop.sum()),
     )
 
@@ -342,7 +347,7 @@ def device_info(device: str) -> dict[str, object]:
 
 
 def ground_truth_devices(
-    demo: Demonstration, samples: Mapping[str, DeviceSamples] | None = None
+    demo: World, samples: Mapping[str, DeviceSamples] | None = None
 ) -> dict[str, dict[str, float | int]]:
     """JSON-able clock truth per device: offset_s (s), drift_ppm, jitter_s (s), rate (Hz), drops.
 
@@ -350,7 +355,7 @@ def ground_truth_devices(
     ``seed_offset=0``.
     """
     out: dict[str, dict[str, float | int]] = {}
-    for device in DEVICES:
+    for device in world_devices(demo.setup):
         clock = device_clock(demo, device)
         got = samples.get(device) if samples is not None else None
         if got is None:

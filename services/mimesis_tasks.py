@@ -1,0 +1,228 @@
+"""What the ``pbdlab mimesis`` commands and ``pbdlab run boxes`` do, apart from argparse.
+
+Mixtures are written ``small=0.3,big=0.7``; every primitive not named gets 0. A generated
+motion is the 8 arm angles (rad) at the model's rate (30 Hz), written as CSV with a ``t_s``
+column first. Effects tables are CSV with the two primitive names and ``effect`` (cm: the
+box length, or the box centre height above the ground, that the robot lifted).
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from learning.arm_angles import ANGLE_NAMES
+from learning.effects import EffectTable, LinearEffect, parse_effects_csv
+from learning.mimesis import LeftToRightHMM, MimesisExtrapolationWarning, generate, mix
+from recorder.errors import PbdlabError
+from services.trainer.mimesis import MimesisModel, fit_hmm, read_motion
+
+__all__ = ["EFFECT_COEFFICIENTS", "Generated", "effect_kind", "generate_motion", "measure_effects",
+           "motion_csv", "parse_mix", "recognize_file"]
+
+# Table 5.1 / 5.3: the mixing coefficients of the first primitive of the pair.
+EFFECT_COEFFICIENTS = (1.0, 0.8, 0.5, 0.2, 0.0)
+GENERATE_SAMPLES = 100
+SIZE_PRIMITIVES = ("small", "big")
+HEIGHT_PRIMITIVES = ("low", "high")
+
+
+class MimesisCommandError(PbdlabError):
+    """A mixture, primitive or effects request that cannot be carried out."""
+
+
+def parse_mix(text: str, primitives: list[str]) -> dict[str, float]:
+    """``small=0.3,big=0.7`` → {primitive: coefficient} over all ``primitives`` (0 if not
+    named). Names must be known; values numbers; the check of the sum is :func:`mix`'s."""
+    out = dict.fromkeys(primitives, 0.0)
+    seen = set()
+    for part in (p.strip() for p in text.split(",")):
+        if not part:
+            continue
+        name, eq, value = part.partition("=")
+        name = name.strip()
+        if not eq:
+            raise MimesisCommandError(f"mixture {text!r}: {part!r} is not name=coefficient")
+        if name not in out:
+            raise MimesisCommandError(f"mixture {text!r}: unknown primitive {name!r}; this "
+                                      f"model has {', '.join(primitives)}")
+        if name in seen:
+            raise MimesisCommandError(f"mixture {text!r}: {name} given twice")
+        try:
+            out[name] = float(value)
+        except ValueError:
+            raise MimesisCommandError(f"mixture {text!r}: {value!r} for {name} is not a "
+                                      f"number") from None
+        if not math.isfinite(out[name]):
+            raise MimesisCommandError(f"mixture {text!r}: {name}={value} is not finite")
+        seen.add(name)
+    if not seen:
+        raise MimesisCommandError(f"mixture {text!r}: expected name=coefficient pairs, e.g. "
+                                  f"{primitives[0]}=0.5,{primitives[-1]}=0.5")
+    return out
+
+
+@dataclass(frozen=True)
+class Generated:
+    """A generated motion: times (T,), s, and arm angles (T, 8), rad, with its mixture."""
+
+    coefficients: dict[str, float]
+    t_s: np.ndarray
+    angles: np.ndarray
+    extrapolated: bool
+
+
+def mixed_hmm(model: MimesisModel, coefficients: dict[str, float], *,
+              allow_extrapolation: bool = False) -> tuple[LeftToRightHMM, bool]:
+    """The interpolated (or extrapolated) HMM of a mixture, Eqs. 5.5–5.11."""
+    names = [n for n, c in coefficients.items() if c != 0.0] or list(coefficients)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", MimesisExtrapolationWarning)
+        hmm = mix([model.hmms[n] for n in names], [coefficients[n] for n in names],
+                  allow_extrapolation=allow_extrapolation)
+    extrapolated = any(issubclass(w.category, MimesisExtrapolationWarning) for w in caught)
+    return hmm, extrapolated
+
+
+def generate_motion(model: MimesisModel, coefficients: dict[str, float], *, seed: int = 0,
+                    allow_extrapolation: bool = False) -> Generated:
+    """A motion for the mixture, by repeated sampling and time-normalised averaging (Eq. 5.12)."""
+    hmm, extrapolated = mixed_hmm(model, coefficients, allow_extrapolation=allow_extrapolation)
+    angles = generate(hmm, n_samples=GENERATE_SAMPLES, random_state=seed)
+    return Generated(dict(coefficients), np.arange(len(angles)) / model.rate_hz, angles,
+                     extrapolated)
+
+
+def motion_csv(g: Generated) -> str:
+    """``t_s`` then the 8 angles, rad, one row per frame."""
+    out = io.StringIO()
+    out.write(",".join(("t_s", *ANGLE_NAMES)) + "\n")
+    np.savetxt(out, np.column_stack([g.t_s, g.angles]), delimiter=",", fmt="%.6f")
+    return out.getvalue()
+
+
+def recognize_file(model: MimesisModel, path: Path) -> dict[str, Any]:
+    """Place an unseen recording in the proto-symbol space and name it (§5.2.2)."""
+    motion = read_motion(path)
+    n_states = int(model.manifest["parameters"]["n_states"])
+    seqs = motion.versions
+    if min(len(s) for s in seqs) < 2 * n_states:
+        raise MimesisCommandError(f"{path}: {min(len(s) for s in seqs)} frames of movement, "
+                                  f"too short for {n_states} states")
+    hmm = fit_hmm(seqs, n_states, 0)
+    rec = model.space.recognize(hmm)
+    labels = model.space.labels_
+    return {"recording": str(path), "recognized": rec.label,
+            "point": [float(v) for v in rec.point],
+            "distances": {lab: float(d) for lab, d in zip(labels, rec.distances, strict=True)},
+            "setup": motion.setup}
+
+
+def effect_kind(pair: tuple[str, str]) -> str:
+    """``size`` for small/big, ``height`` for low/high; anything else needs saying."""
+    if set(pair) == set(SIZE_PRIMITIVES):
+        return "size"
+    if set(pair) == set(HEIGHT_PRIMITIVES):
+        return "height"
+    raise MimesisCommandError(f"pair {','.join(pair)}: say which effect to measure "
+                              f"(--effect size or height)")
+
+
+def measure_effects(model: MimesisModel, pair: tuple[str, str], kind: str, *, seed: int = 0,
+                    progress: Callable[[str], None] | None = None
+                    ) -> tuple[EffectTable, list[dict[str, Any]]]:
+    """Tables 5.1 / 5.3: for each coefficient of ``EFFECT_COEFFICIENTS`` the motion mixing
+    pair[0] (c) and pair[1] (1 − c) is generated and executed against boxes of nearby sizes
+    (or heights) until the range it lifts is found; the effect is its centre, cm."""
+    from services.sim.box_world import find_lifted_height, find_lifted_size, grasp_estimate
+
+    tick = progress or (lambda _s: None)
+    for name in pair:
+        if name not in model.hmms:
+            raise MimesisCommandError(f"unknown primitive {name!r}; this model has "
+                                      f"{', '.join(model.primitives)}")
+    effects, details = [], []
+    for c in EFFECT_COEFFICIENTS:
+        coeffs = dict.fromkeys(model.primitives, 0.0)
+        coeffs[pair[0]], coeffs[pair[1]] = c, 1.0 - c
+        g = generate_motion(model, coeffs, seed=seed)
+        est = grasp_estimate(g.angles)
+        if kind == "size":
+            found: Any = find_lifted_size(g.angles, model.rate_hz,
+                                          height_m=est["box_centre_height_m"])
+        else:
+            # The box each motion closes on, by FK; the search is over its height.
+            found = find_lifted_height(g.angles, model.rate_hz, size_m=est["box_length_m"])
+        effect = math.nan if found.effect_m is None else 100.0 * found.effect_m
+        effects.append(effect)
+        details.append({"coefficients": {pair[0]: c, pair[1]: 1.0 - c},
+                        "estimate_m": found.estimate_m, "effect_m": found.effect_m,
+                        "lifted_range_m": found.lifted_range_m,
+                        "trials": [{"value_m": t.value_m, "success": t.run.success,
+                                    "failure": t.run.failure} for t in found.trials]})
+        tick(f"{pair[0]}={c:g} {pair[1]}={1 - c:g}: FK estimate {100 * found.estimate_m:.1f} "
+             f"cm; lifted {'nothing' if math.isnan(effect) else f'{effect:.1f} cm'} in "
+             f"{len(found.trials)} executions")
+    table = EffectTable(pair, np.asarray(EFFECT_COEFFICIENTS), np.asarray(effects))
+    return table, details
+
+
+def read_effects(path: Path) -> EffectTable:
+    try:
+        text = Path(path).read_text()
+    except OSError as exc:
+        raise MimesisCommandError(f"{path}: cannot read ({exc.strerror})") from None
+    return parse_effects_csv(text, str(path))
+
+
+def infer(table: EffectTable, target: float, *, allow_extrapolation: bool = False
+          ) -> tuple[dict[str, float], LinearEffect]:
+    """The mixture for ``target`` (cm) from an effects table, and the regression."""
+    reg = LinearEffect.fit(table)
+    return reg.coefficients(target, allow_extrapolation=allow_extrapolation), reg
+
+
+def lift_box(model: MimesisModel, table: EffectTable, kind: str, value_m: float, *,
+             seed: int = 0, allow_extrapolation: bool = False,
+             rrd: Path | None = None) -> dict[str, Any]:
+    """Tables 5.2 / 5.4: the mixture for a box of length (or centre height) ``value_m``
+    from the effects table, its generated motion, executed against that box."""
+    from services.sim.box_world import BoxWorld, BoxWorldConfig, grasp_estimate
+
+    coeffs_pair, reg = infer(table, 100.0 * value_m, allow_extrapolation=allow_extrapolation)
+    coeffs = dict.fromkeys(model.primitives, 0.0)
+    for name, c in coeffs_pair.items():
+        if name not in coeffs:
+            raise MimesisCommandError(f"the effects table names {name!r}; this model has "
+                                      f"{', '.join(model.primitives)}")
+        coeffs[name] = c
+    g = generate_motion(model, coeffs, seed=seed, allow_extrapolation=allow_extrapolation)
+    est = grasp_estimate(g.angles)
+    base = BoxWorldConfig()
+    if kind == "size":
+        cfg = BoxWorldConfig(box_size_m=(value_m, base.box_size_m[1], base.box_size_m[2]),
+                             box_centre_height_m=est["box_centre_height_m"],
+                             box_x_m=est["box_x_m"])
+    else:
+        cfg = BoxWorldConfig(box_size_m=(est["box_length_m"], base.box_size_m[1],
+                                         base.box_size_m[2]),
+                             box_centre_height_m=value_m, box_x_m=est["box_x_m"])
+    with BoxWorld(cfg) as world:
+        run = world.execute(g.angles, model.rate_hz)
+    if rrd is not None:
+        from dashboards.boxes import write_box_run
+
+        write_box_run(rrd, model, g, cfg, run)
+    return {"kind": kind, "value_m": value_m, "coefficients": coeffs_pair,
+            "regression": {"intercept": reg.intercept, "slope": reg.slope, "r2": reg.r2},
+            "box_size_m": list(cfg.box_size_m), "box_centre_height_m": cfg.box_centre_height_m,
+            "success": bool(run.success), "failure": run.failure,
+            "lifted_m": float(run.lifted_m), "slip_m": float(run.slip_m),
+            "extrapolated": g.extrapolated, "frames": len(g.t_s)}
