@@ -85,13 +85,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("demo", help="collect, align and view one simulated demonstration, "
                                     "then learn from a reduced dataset and open a novel "
-                                    "bottle with the robot")
+                                    "bottle with the robot, plan grasps on a familiar and a "
+                                    "novel object, and lift a box of a size no "
+                                    "demonstration used")
     p.add_argument("--out", type=Path, default=Path("pbdlab-demo"),
                    help="output folder (default ./pbdlab-demo)")
     p.add_argument("--setup", type=_setup, default="b3c2",
                    help="bottle/cap setup (default b3c2)")
     p.add_argument("--no-robot", action="store_true",
-                   help="stop after the one demonstration; skip learning and the robot")
+                   help="stop after the one demonstration; skip learning, grasps and robots")
     _add_world(p)
     p.set_defaults(speed=0.0)
 

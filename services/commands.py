@@ -247,7 +247,115 @@ def cmd_demo(args: argparse.Namespace) -> int:
           f"(open with: rerun {aligned_rrd})")
     if args.no_robot:
         return 0
-    return demo_robot(args)
+    codes = [demo_robot(args), demo_grasps(args), demo_boxes(args)]
+    return max(codes)
+
+
+DEMO_GRASP_POSES = 10  # starting poses planned and executed per object in the demo
+DEMO_GRASP_CANDIDATES = 3000  # lattice poses per object for the demo's small models
+DEMO_GRASP_SIGMA = 0.25  # the cut-off that planned best in the README's sweep (thesis: 1)
+
+
+def demo_grasps(args: argparse.Namespace) -> int:
+    """Thesis ch. 3 in the demo: small grasp models trained now, a grasp planned in closed
+    form and executed for a familiar object and for a novel object made of primitives."""
+    import numpy as np
+
+    from learning.grasp import GraspModel, quat_to_o6
+    from learning.superquadric import CompoundGraspModel, parse_compound
+    from services.sim.grasp_catalogue import FAMILIAR, PRIMITIVES, compound_path
+    from services.sim.grasp_data import generate
+    from services.sim.grasp_exec import bench_plans
+    from services.sim.grasp_world import compound_spec
+
+    print(f"\nGrasp planning (thesis ch. 3): SMALL models trained now, {DEMO_GRASP_CANDIDATES} "
+          f"lattice poses per object (the README's figures use 20000), cut-off "
+          f"{DEMO_GRASP_SIGMA:g} σ; {DEMO_GRASP_POSES} random starting poses each, planned "
+          f"in closed form and executed in pybullet (fingers close until contact, then a "
+          f"10 cm lift)")
+
+    def small_model(spec: Any, name: str) -> GraspModel | None:
+        ds = generate(spec, DEMO_GRASP_CANDIDATES, seed=args.seed, jobs=2)
+        if ds.n_kept < 20:
+            print(f"  {name}: {ds.n_kept} force-closure grasps of {DEMO_GRASP_CANDIDATES}, "
+                  f"too few for a model")
+            return None
+        X = np.column_stack([ds.h_m, quat_to_o6(ds.quat_wxyz), ds.theta_rad])
+        k = min(20, ds.n_kept // 10)
+        print(f"  {name}: {ds.n_kept} force-closure grasps in {ds.elapsed_s:.0f} s, "
+              f"{k} Gaussians")
+        return GraspModel(k, sigma=DEMO_GRASP_SIGMA, random_state=args.seed).fit(X)
+
+    def show(label: str, spec: Any, planner: Any) -> bool:
+        row = bench_plans(spec, planner, DEMO_GRASP_POSES, seed=args.seed, jobs=2)
+        n = row["queries"]
+        print(f"  {label}: force closure {round(row['force_closure_rate'] * n)}/{n}, lifted "
+              f"and held {round(row['lift_rate'] * n)}/{n}; planning {row['plan_us_median']:.0f}"
+              f" µs median (thesis: 4-22 ms)")
+        return bool(row["lift_rate"] > 0)
+
+    ok = True
+    cylinder = small_model(FAMILIAR["cylinder"], "familiar cylinder (4 × 15 cm)")
+    if cylinder is not None:
+        ok &= show("cylinder", FAMILIAR["cylinder"], cylinder)
+    doc = json.loads(compound_path("spray_flask").read_text())
+    prims = parse_compound(doc)
+    models = {}
+    for name in sorted({p.name for p in prims}):
+        m = small_model(PRIMITIVES[name], f"primitive {name}")
+        if m is not None:
+            models[name] = m
+    if len(models) == len({p.name for p in prims}):
+        combined = CompoundGraspModel(sigma=DEMO_GRASP_SIGMA).fit(prims, models)
+        ok &= show("novel spray flask (3 boxes, primitives combined, no retraining)",
+                   compound_spec(doc), combined)
+    else:
+        ok = False
+    return 0 if ok else 1
+
+
+DEMO_BOX_TRIALS = 5  # demonstrations per primitive, as the thesis
+
+
+def demo_boxes(args: argparse.Namespace) -> int:
+    """Thesis ch. 5 in the demo: box grasps recorded from the Kinect process, the mimesis
+    model, its effects on the robot, and a box size no demonstration used."""
+    import numpy as np
+
+    from services.collect import CollectConfig, collect_boxes
+    from services.mimesis_tasks import infer, lift_box, measure_effects
+    from services.trainer.mimesis import load_mimesis, train_mimesis
+
+    print(f"\nMotion primitives (thesis ch. 5): grasping the smallest and the biggest box, "
+          f"{DEMO_BOX_TRIALS} demonstrations each, seen by the Kinect")
+    raw, model_dir = args.out / "boxes", args.out / "mimesis"
+    got = collect_boxes(CollectConfig(out=raw, setups=("box_small", "box_big"),
+                                      trials=DEMO_BOX_TRIALS, speed=0.0, seed=args.seed))
+    print(got.lines()[-1])
+    if not got.ok:
+        return 1
+    rep = train_mimesis(raw, model_dir, seed=args.seed, cross_validate=False,
+                        progress=lambda text: print(f"  train: {text}"))
+    model = load_mimesis(model_dir)
+    print(f"  {rep['n_states']}-state HMMs fitted in {rep['fit_s']:.2f} s")
+    table, _ = measure_effects(model, ("small", "big"), "size", seed=args.seed,
+                               progress=lambda text: print(f"  effects: {text}"))
+    lifted = table.effect[np.isfinite(table.effect)]
+    if len(lifted) < 2:
+        print("  fewer than two mixtures lifted a box: no regression, no new box")
+        return 1
+    target_cm = float(np.round(0.5 * (lifted.min() + lifted.max()), 1))
+    coeffs, reg = infer(table, target_cm)
+    print(f"  effect = {reg.intercept:.1f} + {reg.slope:.1f}·c(small) cm; a {target_cm:g} cm "
+          f"box, never demonstrated, needs small={coeffs['small']:.2f}, "
+          f"big={coeffs['big']:.2f}")
+    rrd = args.out / "robot_box.rrd"
+    res = lift_box(model, table, "size", target_cm / 100.0, seed=args.seed, rrd=rrd)
+    verdict = ("lifted and held it" if res["success"] else f"failed ({res['failure']})")
+    print(f"  the robot {verdict}: the box rose {100 * res['lifted_m']:.1f} cm")
+    print(f"Rerun file (proto-symbols, joint angles, box and palms): {rrd}  "
+          f"(open with: rerun {rrd})")
+    return 0 if res["success"] else 1
 
 
 def demo_robot(args: argparse.Namespace) -> int:

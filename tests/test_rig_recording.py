@@ -15,8 +15,10 @@ from mcap.reader import make_reader
 
 import schemas
 from recorder.capture import Capture, CaptureConfig
+from recorder.reading import read_recording
 from services.sensors.rig import RigConfig, RigError, run_rig
 from services.sim import bottle, devices
+from services.sim.boxes import make_box_demonstration
 from tests.conftest import REPO, Procs, pbdlab_cmd
 
 SETUP, TRIAL, SEED = "b3c1", 2, 7
@@ -177,3 +179,29 @@ def test_session_channel_tells_the_protocol_in_order(hub, peer, tmp_path):
     assert kinds == ["START", "TAP_PROTOCOL", *["DEVICE_DONE"] * 4, "STOP"]
     assert [e.seq for e in events] == list(range(7))
     assert all(e.session_id == "b2c3_t1" for e in events)
+
+
+def test_a_box_session_is_played_by_the_kinect_process_alone(
+        hub, peer, endpoint, tmp_path, procs: Procs):
+    kinect = procs.start(pbdlab_cmd("sensors", "kinect", "--sessions", "1", "--connect",
+                                    endpoint), stderr=subprocess.DEVNULL)
+    ft = procs.start(pbdlab_cmd("sensors", "ft", "--sessions", "1", "--connect", endpoint),
+                     stderr=subprocess.PIPE, text=True)
+    assert ft.stderr is not None and "ready" in ft.stderr.readline()  # listening for STARTs
+    out = tmp_path / "box.mcap"
+    cfg = RigConfig(setup="box_big", trial=2, seed=SEED, speed=0, devices=(),
+                    external=("kinect",), wait_subscribers_s=10, device_timeout_s=90)
+    result, final = _record_rig(hub, peer, out, cfg)
+    assert final.missing() == {}
+    assert set(result.published) == {"pbd/bench1/kinect/skeleton"}
+    rec = read_recording(out)
+    assert rec.skeleton is not None and rec.wrench is None
+    demo = make_box_demonstration("box_big", 2, SEED)
+    assert abs(len(rec.skeleton.stamp_ns) - 30 * demo.duration_s) < 0.1 * 30 * demo.duration_s
+    assert _metadata(out)["session"]["setup"] == "box_big"
+    assert kinect.wait(30) == 0
+    # the force-torque node heard the START and left the session to the Kinect
+    ft.terminate()
+    assert "not watched by ft" in ft.communicate(timeout=30)[1]
+    with pytest.raises(RigError, match="watched only by kinect"):
+        run_rig(peer, RigConfig(setup="box_big", devices=("ft",)))

@@ -98,7 +98,7 @@ class MimesisModel:
 
 
 @contextlib.contextmanager
-def _quiet() -> Any:
+def quiet_hmmlearn() -> Any:
     """hmmlearn logs "Model is not converging" for likelihood dips of ~1e-6 relative that
     the covariance floor causes; our own convergence flag is in the report."""
     log = logging.getLogger("hmmlearn.base")
@@ -113,7 +113,7 @@ def _quiet() -> Any:
 
 
 def fit_hmm(sequences: Sequence[np.ndarray], n_states: int, seed: int) -> LeftToRightHMM:
-    with _quiet():
+    with quiet_hmmlearn():
         return LeftToRightHMM(n_states=n_states, random_state=seed).fit(list(sequences))
 
 
@@ -131,7 +131,7 @@ def _choose_states(by_primitive: dict[str, list[Motion]], seed: int
         if folds < 2:
             raise MimesisTrainError(f"primitive {name!r}: {len(motions)} demonstration(s); "
                                     f"cross-validation needs at least 2 (or fix --states)")
-        with _quiet():
+        with quiet_hmmlearn():
             sel = select_n_states(seqs, STATE_CANDIDATES, folds=folds, random_state=seed)
         report[name] = {"candidates": [int(c) for c in sel.candidates],
                         "cv_mean_loglik_per_frame": [float(v) for v in sel.cv_mean],
