@@ -79,6 +79,12 @@ def test_demo_records_learns_and_opens_a_novel_bottle(tmp_path):
     assert "b6: the cap came off" in res.stdout
     assert (tmp_path / "model" / "manifest.json").exists()
     assert (tmp_path / "robot_b6.rrd").stat().st_size > 10_000
+    # grasps planned and executed for a familiar and a novel object, small models said so
+    assert "SMALL models trained now" in res.stdout
+    assert "cylinder: force closure" in res.stdout and "novel spray flask" in res.stdout
+    # a box size no demonstration used, lifted with the inferred mixture
+    assert "never demonstrated" in res.stdout and "the robot lifted and held it" in res.stdout
+    assert (tmp_path / "robot_box.rrd").stat().st_size > 10_000
 
 
 def test_record_cli_prints_gaps_at_exit(tmp_path, endpoint):

@@ -155,3 +155,31 @@ def test_an_effects_file_that_is_not_a_table_is_refused(tmp_path: Path) -> None:
     path.write_text("small,big,effect\n0.5,0.6,30\n")
     res = run_cli("mimesis", "coefficient", "--effects", str(path), "--target", "30")
     assert res.returncode == 2 and "line 2" in _fail_line(res) and "sum to 1" in _fail_line(res)
+
+
+def test_effects_are_measured_on_the_robot_and_an_unseen_size_is_lifted(
+        trained_mimesis: TrainedMimesis, tmp_path: Path) -> None:
+    eff = tmp_path / "effects.csv"
+    res = run_cli("mimesis", "effects", "--model", str(trained_mimesis.model), "--pair",
+                  "small,big", "--out", str(eff))
+    assert res.returncode == 0, res.stderr
+    with eff.open() as f:
+        rows = list(csv.reader(f))
+    assert rows[0] == ["small", "big", "effect"] and len(rows) == 6
+    sizes = [(float(r[0]), float(r[2])) for r in rows[1:] if r[2]]
+    assert len(sizes) >= 4
+    # more of the big box's motion, a bigger box between the palms
+    by_small = sorted(sizes)
+    assert all(a[1] > b[1] for a, b in zip(by_small, by_small[1:], strict=False))
+    cached = trained_mimesis.model / "effects" / "size.csv"
+    assert cached.read_text() == eff.read_text()
+    target_cm = round(0.5 * (by_small[0][1] + by_small[-1][1]), 1)
+    run = run_cli("run", "boxes", "--model", str(trained_mimesis.model), "--size",
+                  str(target_cm / 100), "--json")
+    assert run.returncode == 0, run.stderr + run.stdout
+    got = json.loads(run.stdout)
+    assert got["success"] and got["lifted_m"] >= 0.05
+    assert got["coefficients"]["small"] + got["coefficients"]["big"] == pytest.approx(1.0)
+    assert 0.0 < got["coefficients"]["small"] < 1.0
+    far = run_cli("run", "boxes", "--model", str(trained_mimesis.model), "--size", "0.9")
+    assert far.returncode == 2 and "outside the measured range" in _fail_line(far)
