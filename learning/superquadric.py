@@ -296,6 +296,14 @@ class CompoundGraspModel:
         cut at 0.5, which for one other primitive is exactly r > 1 (outside its surface).
     gain : float
         Object-sigmoid gain, 100 in Eq. 3.27.
+    hand_points_m : ndarray (m, 3), optional
+        Points of the open hand in its palm frame, m. Eq. 3.32 tests the palm position h
+        alone, so a hand placed on one primitive may reach into a neighbour; with these points
+        the ``hand_candidates`` nearest feasible projections are also tested at every point
+        (Π_{j≠i} s_j above the threshold at each) and the nearest that passes wins. None:
+        the thesis' test only.
+    hand_candidates : int
+        How many of the nearest feasible projections are tested at the hand's points.
 
     Attributes
     ----------
@@ -308,10 +316,13 @@ class CompoundGraspModel:
     """
 
     def __init__(self, *, sigma: float = 1.0, feasibility_threshold: float = 0.5,
-                 gain: float = SIGMOID_GAIN) -> None:
+                 gain: float = SIGMOID_GAIN, hand_points_m: Any = None,
+                 hand_candidates: int = 8) -> None:
         self.sigma = sigma
         self.feasibility_threshold = feasibility_threshold
         self.gain = gain
+        self.hand_points_m = hand_points_m
+        self.hand_candidates = hand_candidates
 
     def fit(self, primitives: Sequence[Primitive],
             models: Mapping[str, GraspModel]) -> CompoundGraspModel:
@@ -321,6 +332,16 @@ class CompoundGraspModel:
             raise ValueError("sigma and gain must be > 0 and feasibility_threshold in (0, 1)")
         if not primitives:
             raise ValueError("primitives: expected at least one")
+        self._hand: np.ndarray | None = None
+        if self.hand_points_m is not None:
+            pts = np.asarray(self.hand_points_m, dtype=float)
+            if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0 \
+                    or not np.isfinite(pts).all():
+                raise ValueError(f"hand_points_m: expected finite (m, 3) points, found shape "
+                                 f"{pts.shape}")
+            if int(self.hand_candidates) < 1:
+                raise ValueError(f"hand_candidates: expected ≥ 1, found {self.hand_candidates}")
+            self._hand = pts
         gmms, owner, n_theta = [], [], set()
         for i, prim in enumerate(primitives):
             if prim.name not in models:
@@ -418,6 +439,27 @@ class CompoundGraspModel:
         l_k = np.take_along_axis(trim[:, :k], self.owner_[None, :, None], axis=2)[..., 0]
         return q_star, d, l_k, trim[:, k]
 
+    def _hand_choice(self, q_all: np.ndarray, d: np.ndarray, ok: np.ndarray,
+                     k: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Among the nearest ``hand_candidates`` feasible projections, the nearest whose hand
+        points all lie outside the other primitives; (component (n,), found (n,))."""
+        assert self._hand is not None
+        c = min(int(self.hand_candidates), d.shape[1])
+        order = np.argsort(np.where(ok, d, np.inf), axis=1)[:, :c]  # (n, c)
+        rows = np.arange(len(d))[:, None]
+        q = q_all[rows, order]  # (n, c, 9)
+        rot = o6_to_matrix(q[..., 3:])  # (n, c, 3, 3)
+        pts = q[..., None, :3] + np.einsum("ncij,mj->ncmi", rot, self._hand)  # (n, c, m, 3)
+        trim = self.trim(pts)  # (n, c, m, N)
+        owner = self.owner_[order]  # (n, c)
+        own = np.take_along_axis(trim, np.broadcast_to(owner[:, :, None, None],
+                                                       (*trim.shape[:3], 1)), axis=3)[..., 0]
+        clear = (own.min(axis=2) > self.feasibility_threshold) & ok[rows, order]
+        found = clear.any(axis=1)
+        first = np.argmax(clear, axis=1)
+        chosen = np.where(found, order[np.arange(len(d)), first], k)
+        return chosen, found
+
     # ------------------------------------------------------------------ planning
 
     def plan(self, q: Any) -> CompoundPlan:
@@ -444,6 +486,8 @@ class CompoundGraspModel:
         # Nearest by Mahalanobis among feasible projections; none feasible: nearest overall.
         k = np.argmin(np.where(ok | ~any_ok[:, None], d, np.inf), axis=1)
         rows = np.arange(len(Q))
+        if self._hand is not None:
+            k, any_ok = self._hand_choice(q_all, d, ok, k)
         q_star = q_all[rows, k]
         owner = self.owner_[k]
         theta = np.empty((len(Q), self.n_theta_))

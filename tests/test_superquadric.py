@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.linalg import block_diag
 
-from learning.grasp import GraspModel, pose_to_q, quat_to_matrix
+from learning.grasp import GraspModel, o6_to_matrix, pose_to_q, quat_to_matrix
 from learning.superquadric import (
     SHAPES,
     CompoundGraspModel,
@@ -246,3 +246,35 @@ def test_pose_to_q_broadcasts_one_orientation() -> None:
     q = pose_to_q(np.zeros((5, 3)), [1, 0, 0, 0])
     assert q.shape == (5, 9)
     np.testing.assert_allclose(q[:, 3:], [[1, 0, 0, 0, 1, 0]] * 5)
+
+
+def _hand_box() -> np.ndarray:
+    """Corners of a 6 × 6 × 10 cm block behind and ahead of the palm, palm frame, m."""
+    return np.array([[x, y, z] for x in (-0.03, 0.03) for y in (-0.03, 0.03)
+                     for z in (-0.02, 0.08)])
+
+
+def test_the_hand_test_keeps_every_hand_point_outside_the_other_primitives(
+        models: dict[str, GraspModel], knob: CompoundGraspModel) -> None:
+    hand = _hand_box()
+    guarded = CompoundGraspModel(hand_points_m=hand, hand_candidates=40).fit(
+        parse_compound(doc()), models)
+    Q = random_queries(200, 9)
+    plain, checked = knob.plan_batch(Q), guarded.plan_batch(Q)
+    assert checked.feasible.mean() > 0.5
+
+    def worst_other_r(plans: object) -> np.ndarray:
+        out = []
+        for q, owner in zip(plans.q, plans.primitive, strict=True):  # type: ignore[attr-defined]
+            pts = q[:3] + hand @ o6_to_matrix(q[3:]).T
+            out.append(knob.primitives_[1 - owner].r(pts).min())
+        return np.array(out)
+
+    r_checked = worst_other_r(checked)[checked.feasible]
+    assert (r_checked > 1).all()  # every point of every found hand outside the neighbour
+    assert (worst_other_r(plain) <= 1).any()  # the palm test alone lets some hands in
+    # where the thesis' choice already clears the neighbour, the hand test keeps it
+    clear = worst_other_r(plain) > 1
+    np.testing.assert_array_equal(checked.component[clear], plain.component[clear])
+    with pytest.raises(ValueError, match="hand_points_m"):
+        CompoundGraspModel(hand_points_m=np.zeros((3, 2))).fit(parse_compound(doc()), models)

@@ -543,6 +543,24 @@ class GraspWorld:
                                     forces=[10.0] * 3, physicsClientId=c)
         return states
 
+    def hand_points_m(self, spreads_rad: tuple[float, ...] = (0.0, 0.5)) -> np.ndarray:
+        """Corners of every hand link's bounding box with the hand open at the origin, in the
+        palm frame, m (8 per link per spread): where an open hand is, for the compound
+        model's neighbour test."""
+        c, h = self.client, self.hand
+        out = []
+        for spread in spreads_rad:
+            self._place(np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), spread,
+                        np.full(3, self.config.open_flex_rad))
+            for link in range(-1, p.getNumJoints(h, physicsClientId=c)):
+                lo, hi = (np.asarray(v) for v in p.getAABB(h, link, physicsClientId=c))
+                if np.any(hi - lo > 1.0):  # a link without collision shape reports a huge box
+                    continue
+                out.append(np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
+                                     for z in (lo[2], hi[2])]))
+        self._park()
+        return np.unique(np.round(np.concatenate(out), 6), axis=0)
+
     def in_collision(self) -> bool:
         """Whether the hand, as placed, penetrates the object deeper than the tolerance."""
         pts = p.getClosestPoints(self.hand, self.object, 0.0, physicsClientId=self.client)
