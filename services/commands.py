@@ -173,7 +173,11 @@ def cmd_view(args: argparse.Namespace) -> int:
 
     if args.out is not None:
         summary = view.mcap_to_rrd(args.file, args.out)
-        _err(f"wrote {args.out} ({summary})")
+        shown = ", ".join(f"{t} {n}" for t, n in summary.messages.items())
+        skipped = (f"; skipped {', '.join(f'{t} {n}' for t, n in summary.skipped.items())}"
+                   if summary.skipped else "")
+        _err(f"wrote {args.out}: {summary.kind} layout, rig {summary.rig}, messages {shown}"
+             f"{skipped}{'; the file was cut short' if summary.truncated else ''}")
         return 0
     import time
 

@@ -185,7 +185,7 @@ def test_view_command_converts_an_aligned_file(converted: Converted, tmp_path: P
                          capture_output=True, text=True, timeout=300)
 
     assert res.returncode == 0, res.stderr
-    assert "kind='aligned'" in res.stderr
+    assert "aligned layout" in res.stderr
     assert ("TimeSeries", TORQUE, ["$origin/**"]) in rrd_views(out).values()
     np.testing.assert_array_equal(rrd_series(out, f"{TORQUE}/{TRIAL}")[1],
                                   rrd_series(converted.rrd, f"{TORQUE}/{TRIAL}")[1])
