@@ -15,7 +15,10 @@ COMMANDS = [[], ["demo"], ["sensors"], ["sensors", "rig"], ["sensors", "ft"],
             ["sensors", "mocap"], ["sensors", "tactile"], ["sensors", "kinect"], ["record"],
             ["recover"], ["collect"], ["collect", "bottle"], ["align"], ["view"], ["train"],
             ["train", "mosaic"], ["train", "grasp"], ["run"], ["run", "bottle"], ["sim"],
-            ["sim", "grasps"], ["plan"], ["plan", "grasp"], ["bench"], ["bench", "grasp"]]
+            ["sim", "grasps"], ["plan"], ["plan", "grasp"], ["bench"], ["bench", "grasp"],
+            ["collect", "boxes"], ["train", "mimesis"], ["mimesis"], ["mimesis", "generate"],
+            ["mimesis", "recognize"], ["mimesis", "command"], ["mimesis", "effects"],
+            ["mimesis", "coefficient"], ["run", "boxes"]]
 
 
 def run(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
@@ -34,6 +37,10 @@ def test_every_command_has_help(cmd):
     (["sensors", "rig", "--setup", "b9c9", "--speed", "max"], "b9c9"),
     (["recover", "/nonexistent/x.mcap", "--out", "/tmp/y.mcap"], "/nonexistent/x.mcap"),
     (["collect", "bottle", "--out", "/tmp/pbdlab-x", "--setups", "b1c3,zz"], "zz"),
+    (["collect", "boxes", "--out", "/tmp/pbdlab-x", "--setups", "box_huge"], "box_huge"),
+    (["sensors", "rig", "--setup", "box_small", "--devices", "ft"], "watched only by kinect"),
+    (["train", "mimesis", "/nonexistent/boxes", "--out", "/tmp/pbdlab-m"], "/nonexistent/boxes"),
+    (["mimesis", "generate", "--model", "/nonexistent/m", "--mix", "small=1"], "/nonexistent/m"),
     (["view", "/nonexistent/y.mcap", "--out", "/tmp/y.rrd"], "/nonexistent/y.mcap"),
     (["align", "/nonexistent/z.raw.mcap", "--out", "/tmp/z.mcap"], "/nonexistent/z.raw.mcap"),
     (["align", "/nonexistent/z.raw.mcap", "--out", "/tmp/z.mcap", "--cutoff-hz", "70"],
