@@ -13,7 +13,7 @@ import tempfile
 from pathlib import Path
 
 from services.cli import _speed
-from services.collect import CollectConfig, collect_bottle
+from services.collect import CollectConfig, collect_dataset
 
 
 def main() -> None:
@@ -24,7 +24,7 @@ def main() -> None:
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         out = args.out or Path(tmp)
-        result = collect_bottle(CollectConfig(out=out, trials=args.trials, speed=args.speed))
+        result = collect_dataset(CollectConfig(out=out, trials=args.trials, speed=args.speed))
         world = sum(t.world_s for t in result.trials)
         msgs = sum(t.messages for t in result.trials)
         lost = {t.session_id: t.missing for t in result.trials if t.missing}

@@ -20,9 +20,7 @@ import json
 import sys
 from typing import Any
 
-import numpy as np
-
-from learning.grasp import GraspModel, quat_to_o6
+from learning.grasp import GraspModel
 from learning.superquadric import CompoundGraspModel, parse_compound
 from services.sim.grasp_catalogue import COMPOUNDS, PRIMITIVES, compound_path
 from services.sim.grasp_data import generate
@@ -50,7 +48,7 @@ def main(argv: list[str] | None = None) -> int:
         if ds.n_kept < 20:
             print(f"{name}: {ds.n_kept} grasps kept of {args.n}; no model", file=sys.stderr)
             return 1
-        X = np.column_stack([ds.h_m, quat_to_o6(ds.quat_wxyz), ds.theta_rad])
+        X = ds.features()
         k = min(args.components, ds.n_kept // 10)
         models[name] = GraspModel(k, sigma=args.sigma, random_state=args.seed).fit(X)
         print(f"{name}: {ds.n_kept} grasps, K={k}", file=sys.stderr, flush=True)

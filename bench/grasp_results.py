@@ -30,9 +30,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from learning.grasp import GraspModel, quat_to_o6
+from learning.grasp import GraspModel
 from learning.superquadric import CompoundGraspModel, parse_compound
 from services.sim.grasp_catalogue import FAMILIAR, PRIMITIVES, compound_path
 from services.sim.grasp_data import GraspDataset, generate
@@ -57,7 +55,7 @@ def _log(msg: str) -> None:
 
 
 def _fit(ds: GraspDataset, seed: int, components: int | None, sigma: float) -> GraspModel:
-    X = np.column_stack([ds.h_m, quat_to_o6(ds.quat_wxyz), ds.theta_rad])
+    X = ds.features()
     k = None if components is None else min(components, ds.n_kept // 10)
     return GraspModel(k, sigma=sigma, random_state=seed).fit(X)
 

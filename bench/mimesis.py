@@ -31,6 +31,7 @@ from threadpoolctl import threadpool_limits
 
 from learning.mimesis import LeftToRightHMM, generate, mix
 from services.mimesis_tasks import infer, lift_box, measure_effects, recognize_file
+from services.sim.boxes import BOX_TASKS
 from services.trainer.mimesis import (
     load_mimesis,
     quiet_hmmlearn,
@@ -96,7 +97,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     hits = []
     for f in sorted(held_dir.glob("*.raw.mcap")):
         got = recognize_file(model, f)
-        want = model.labels[read_motion(f).primitive]
+        want = BOX_TASKS[got["setup"]].label
         hits.append({"file": f.name, "recognized": got["recognized"], "ok": got["recognized"]
                      == want})
     res["recognition"] = {"accuracy": float(np.mean([h["ok"] for h in hits])),

@@ -8,7 +8,7 @@ import signal
 import subprocess
 import sys
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -17,7 +17,6 @@ from tqdm import tqdm
 
 from recorder.errors import PbdlabError
 from services.sim.bottle import TRAINING_SETUPS
-from services.sim.boxes import BOX_SETUPS
 from services.sim.worlds import check_setup, make_world
 from services.transport import free_loopback_endpoint
 
@@ -139,20 +138,9 @@ def read_stats(path: Path) -> dict[str, Any]:
     raise CollectError(f"{path} has no recording_stats record (recorder did not finish)")
 
 
-def collect_bottle(cfg: CollectConfig) -> CollectResult:
-    """Collect setups × trials with a progress bar; one raw file per trial."""
-    return collect(cfg)
-
-
-def collect_boxes(cfg: CollectConfig) -> CollectResult:
-    """The box tasks of thesis §5.3 (Kinect only): ``cfg.setups`` default all four."""
-    if cfg.setups == TRAINING_SETUPS:
-        cfg = replace(cfg, setups=BOX_SETUPS)
-    return collect(cfg)
-
-
-def collect(cfg: CollectConfig) -> CollectResult:
-    """Collect ``cfg.setups`` × trials, either kind of world, with a progress bar."""
+def collect_dataset(cfg: CollectConfig) -> CollectResult:
+    """Collect ``cfg.setups`` × trials, bottle setups or box tasks (one raw file per trial),
+    with a progress bar."""
     for s in cfg.setups:
         try:
             check_setup(s)

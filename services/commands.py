@@ -112,11 +112,13 @@ def cmd_recover(args: argparse.Namespace) -> int:
 
 
 def cmd_collect(args: argparse.Namespace) -> int:
-    from services.collect import CollectConfig, collect_bottle, collect_boxes
+    from services.collect import CollectConfig, collect_dataset
+    from services.sim.boxes import BOX_SETUPS
 
+    default = {"setups": BOX_SETUPS} if args.task == "boxes" else {}
     cfg = CollectConfig(out=args.out, trials=args.trials, speed=args.speed, seed=args.seed,
-                        **({"setups": args.setups} if args.setups else {}))
-    result = collect_boxes(cfg) if args.task == "boxes" else collect_bottle(cfg)
+                        **({"setups": args.setups} if args.setups else default))
+    result = collect_dataset(cfg)
     for line in result.lines():
         print(line)
     return 0 if result.ok else 1
@@ -217,11 +219,11 @@ def demo_summary(raw: Path) -> list[str]:
 
 def cmd_demo(args: argparse.Namespace) -> int:
     from dashboards import view
-    from services.collect import CollectConfig, collect_bottle
+    from services.collect import CollectConfig, collect_dataset
 
     cfg = CollectConfig(out=args.out, setups=(args.setup,), trials=1, speed=args.speed,
                         seed=args.seed, first_trial=args.trial)
-    result = collect_bottle(cfg)
+    result = collect_dataset(cfg)
     for line in result.lines():
         print(line)
     if not result.ok:
@@ -263,9 +265,8 @@ DEMO_GRASP_SIGMA = 0.25  # the cut-off that planned best in the README's sweep (
 def demo_grasps(args: argparse.Namespace) -> int:
     """Thesis ch. 3 in the demo: small grasp models trained now, a grasp planned in closed
     form and executed for a familiar object and for a novel object made of primitives."""
-    import numpy as np
 
-    from learning.grasp import GraspModel, quat_to_o6
+    from learning.grasp import GraspModel
     from learning.superquadric import CompoundGraspModel, parse_compound
     from services.sim.grasp_catalogue import FAMILIAR, PRIMITIVES, compound_path
     from services.sim.grasp_data import generate
@@ -284,7 +285,7 @@ def demo_grasps(args: argparse.Namespace) -> int:
             print(f"  {name}: {ds.n_kept} force-closure grasps of {DEMO_GRASP_CANDIDATES}, "
                   f"too few for a model")
             return None
-        X = np.column_stack([ds.h_m, quat_to_o6(ds.quat_wxyz), ds.theta_rad])
+        X = ds.features()
         k = min(20, ds.n_kept // 10)
         print(f"  {name}: {ds.n_kept} force-closure grasps in {ds.elapsed_s:.0f} s, "
               f"{k} Gaussians")
@@ -325,14 +326,14 @@ def demo_boxes(args: argparse.Namespace) -> int:
     model, its effects on the robot, and a box size no demonstration used."""
     import numpy as np
 
-    from services.collect import CollectConfig, collect_boxes
+    from services.collect import CollectConfig, collect_dataset
     from services.mimesis_tasks import infer, lift_box, measure_effects
     from services.trainer.mimesis import load_mimesis, train_mimesis
 
     print(f"\nMotion primitives (thesis ch. 5): grasping the smallest and the biggest box, "
           f"{DEMO_BOX_TRIALS} demonstrations each, seen by the Kinect")
     raw, model_dir = args.out / "boxes", args.out / "mimesis"
-    got = collect_boxes(CollectConfig(out=raw, setups=("box_small", "box_big"),
+    got = collect_dataset(CollectConfig(out=raw, setups=("box_small", "box_big"),
                                       trials=DEMO_BOX_TRIALS, speed=0.0, seed=args.seed))
     print(got.lines()[-1])
     if not got.ok:
@@ -365,7 +366,7 @@ def demo_boxes(args: argparse.Namespace) -> int:
 def demo_robot(args: argparse.Namespace) -> int:
     """The demo's second half: learn from a reduced dataset, open a bottle never seen."""
     from services.align_files import align_dataset
-    from services.collect import CollectConfig, collect_bottle
+    from services.collect import CollectConfig, collect_dataset
     from services.controller.run import RunRequest, run_request
     from services.trainer.mosaic import train_mosaic
 
@@ -373,7 +374,7 @@ def demo_robot(args: argparse.Namespace) -> int:
     print(f"\nLearning the skill (thesis ch. 4) from a REDUCED dataset: the 7 setups of "
           f"Table 4.1 × {trials} trials (the thesis, and the README's figures, use 3)")
     raw, aligned, model = args.out / "training", args.out / "training-aligned", args.out / "model"
-    collected = collect_bottle(CollectConfig(out=raw, trials=trials, speed=0.0, seed=args.seed))
+    collected = collect_dataset(CollectConfig(out=raw, trials=trials, speed=0.0, seed=args.seed))
     print(collected.lines()[-1])
     if not collected.ok:
         return 1

@@ -142,16 +142,25 @@ def _pair(text: str) -> tuple[str, str]:
     return parts[0], parts[1]
 
 
+def _measure_and_keep(model: Any, pair: tuple[str, str], kind: str, seed: int) -> Any:
+    """Measure the effects table and keep it, with every trial, in ``MODEL/effects/``."""
+    from services.mimesis_tasks import measure_effects
+
+    table, details = measure_effects(model, pair, kind, seed=seed, progress=_err)
+    cache = Path(model.folder) / "effects" / EFFECT_FILES[kind]
+    _write(cache, table.to_csv())
+    _write(cache.with_suffix(".json"), json.dumps(details, indent=1) + "\n")
+    return table
+
+
 def _effects(model: Any, args: argparse.Namespace) -> int:
-    from services.mimesis_tasks import effect_kind, measure_effects
+    from services.mimesis_tasks import effect_kind
 
     pair = _pair(args.pair)
     kind = args.effect or effect_kind(pair)
-    table, details = measure_effects(model, pair, kind, seed=args.seed, progress=_err)
+    table = _measure_and_keep(model, pair, kind, args.seed)
     _write(args.out, table.to_csv())
     cache = Path(args.model) / "effects" / EFFECT_FILES[kind]
-    _write(cache, table.to_csv())
-    _write(cache.with_suffix(".json"), json.dumps(details, indent=1) + "\n")
     lifted = sum(1 for e in table.effect if not math.isnan(e))
     print(f"{kind} effects of {pair[0]}/{pair[1]}: {lifted} of {len(table.effect)} mixtures "
           f"lifted a box; written to {args.out} (and {cache})")
@@ -179,7 +188,7 @@ def _coefficient(args: argparse.Namespace) -> int:
 
 
 def run_boxes(args: argparse.Namespace) -> int:
-    from services.mimesis_tasks import effect_kind, lift_box, read_effects
+    from services.mimesis_tasks import lift_box, read_effects
 
     model = _model(args.model)
     kind = "size" if args.size is not None else "height"
@@ -193,12 +202,8 @@ def run_boxes(args: argparse.Namespace) -> int:
         pair = ("small", "big") if kind == "size" else ("high", "low")
         _err(f"no effects table at {path}: measuring it now (pbdlab mimesis effects --pair "
              f"{','.join(pair)})")
-        from services.mimesis_tasks import measure_effects
-
-        effect_kind(pair)
-        table, details = measure_effects(model, pair, kind, seed=args.seed, progress=_err)
+        table = _measure_and_keep(model, pair, kind, args.seed)
         _write(path, table.to_csv())
-        _write(path.with_suffix(".json"), json.dumps(details, indent=1) + "\n")
     res = lift_box(model, table, kind, value_m, seed=args.seed,
                    allow_extrapolation=args.extrapolate, rrd=args.rrd)
     if args.json:

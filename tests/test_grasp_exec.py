@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from learning.grasp import GraspModel, quat_to_o6
+from learning.grasp import GraspModel
 from services.sim.grasp_catalogue import compound_path
 from services.sim.grasp_data import generate
 from services.sim.grasp_exec import bench_plans, draw_queries, execute
@@ -66,7 +66,7 @@ def test_executing_a_training_grasp_reproduces_its_epsilon() -> None:
 
 def test_planned_grasps_from_a_small_cylinder_model_give_some_force_closure() -> None:
     ds = generate(SMALL_CYLINDER, 400, seed=0, jobs=1)
-    X = np.column_stack([ds.h_m, quat_to_o6(ds.quat_wxyz), ds.theta_rad])
+    X = ds.features()
     model = GraspModel(8, random_state=0).fit(X)
     row = bench_plans(SMALL_CYLINDER, model, 40, seed=1, jobs=2, lift=True,
                       training_size=ds.n_kept, training_epsilon_mean=float(ds.epsilon.mean()))

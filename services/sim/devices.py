@@ -9,11 +9,11 @@ aligner's output can be checked against it; ``clock_ns`` is what the publisher s
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from enum import IntEnum
 from types import MappingProxyType
-from typing import cast
+from typing import Any
 
 import numpy as np
 
@@ -259,10 +259,14 @@ def _kinect_values(
     return {"positions": pos, "states": states}
 
 
-_VALUES = {
+# The bottle-only devices take a bottle Demonstration; sample_device has already checked that
+# the world is watched by the device (world_devices), so the table is typed loosely.
+_VALUES: dict[str, Callable[[Any, DeviceSpec, np.ndarray, np.random.Generator],
+                            dict[str, np.ndarray]]] = {
     "ft": _ft_values,
     "mocap": _mocap_values,
     "tactile": _tactile_values,
+    "kinect": _kinect_values,
 }
 
 
@@ -292,8 +296,7 @@ def sample_device(
         t_s=t,
         seq=np.flatnonzero(~drop).astype(np.uint64),
         clock_ns=_stamps_ns(clock, t, rng),
-        values=(_kinect_values(demo, spec, t, rng) if device == "kinect"
-                else _VALUES[device](cast(Demonstration, demo), spec, t, rng)),
+        values=_VALUES[device](demo, spec, t, rng),
         dropped=int(drop.sum()),
     )
 

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from learning.grasp import quat_to_o6
 from learning.grasp_quality import epsilon_quality
 from services.sim.grasp_world import GraspWorld, GraspWorldConfig, ObjectSpec
 from services.sim.robot_models import hand_sha256
@@ -79,6 +80,10 @@ class GraspDataset:
     elapsed_s: float
     seed: int
     params: GenerationParams = field(default_factory=GenerationParams)
+
+    def features(self) -> np.ndarray:
+        """The rows a grasp GMM learns from, (n_kept, 9 + n_theta): [h (m), o6, θ (rad)]."""
+        return np.column_stack([self.h_m, quat_to_o6(self.quat_wxyz), self.theta_rad])
 
     @property
     def n_kept(self) -> int:

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from learning.grasp import GraspModel, GraspPlan, quat_to_o6
+from learning.grasp import GraspModel, GraspPlan
 from recorder.errors import PbdlabError
 from services.sim.robot_models import hand_sha256  # imports no pybullet (which prints)
 from services.trainer.artifact import ArtifactError, file_sha256, read_artifact, write_artifact
@@ -75,7 +75,7 @@ def train_grasp(data: Path, out: Path, *, seed: int = 0, n_components: int | Non
         raise PbdlabError(f"{data}: {ds.n_kept} force-closure grasps; too few to learn from")
     tick(f"read {ds.n_kept} grasps of {ds.spec.name}")
     t0 = time.perf_counter()
-    X = np.column_stack([ds.h_m, quat_to_o6(ds.quat_wxyz), ds.theta_rad])
+    X = ds.features()
     model = GraspModel(n_components, sigma=sigma, random_state=seed).fit(X)
     fit_s = time.perf_counter() - t0
     tick(f"fitted K={model.n_components_} in {fit_s:.1f} s")
