@@ -28,7 +28,7 @@ from tqdm import tqdm
 from recorder.align import CHANNELS, Aligned, align
 from recorder.align import tap_signals as aligner_tap_signals
 from recorder.reading import RecordingArrays, read_recording
-from services.sim.bottle import TRAINING_SETUPS
+from services.sim.bottle.demonstration import TRAINING_SETUPS
 from services.sim.devices import DEVICE_SPECS, DeviceClock, DeviceSpec
 from services.sim.recording import simulated_recording
 

@@ -28,7 +28,7 @@ from recorder.aligned_io import write_aligned
 from recorder.raw import RawWriter, metadata_json
 from recorder.reading import read_recording
 from services.sensors.messages import prepare
-from services.sim.bottle import make_demonstration
+from services.sim.bottle.demonstration import make_demonstration
 from services.sim.devices import DEVICES, device_info, sample_device
 
 TARGET_X = 300.0

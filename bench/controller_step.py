@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from learning.mosaic import Module, MosaicController, fit_module
-from services.sim.bottle import make_demonstration, table_4_2_groups
+from services.sim.bottle.demonstration import make_demonstration, table_4_2_groups
 
 TARGET_STEPS_PER_S = 10_000.0
 

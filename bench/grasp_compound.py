@@ -22,10 +22,10 @@ from typing import Any
 
 from learning.grasp import GraspModel
 from learning.superquadric import CompoundGraspModel, parse_compound
-from services.sim.grasp_catalogue import COMPOUNDS, PRIMITIVES, compound_path
-from services.sim.grasp_data import generate
-from services.sim.grasp_exec import bench_plans
-from services.sim.grasp_world import GraspWorld, compound_spec
+from services.sim.grasp.catalogue import COMPOUNDS, PRIMITIVES, compound_path
+from services.sim.grasp.data import generate
+from services.sim.grasp.execute import bench_plans
+from services.sim.grasp.world import GraspWorld, compound_spec
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -3,7 +3,7 @@
 Fits a :class:`learning.grasp.GraspModel` (K = ``--components``, or by BIC with ``--bic``) on
 synthetic grasps of a cylinder (radius 4 cm, height 15 cm, thesis Table 3.3's cylinder 1;
 side grasps palm towards the axis, top grasps palm down, θ smooth in the pose) or on a
-dataset folder (``--data DIR``, written by ``services.sim.grasp_data``). Draws ``--queries``
+dataset folder (``--data DIR``, written by ``services.sim.grasp.data``). Draws ``--queries``
 starting hand poses as §3.3 does: 3–50 cm from the object surface (measured along the ray
 from the object centre) with uniformly random orientation.
 
@@ -49,7 +49,7 @@ TARGET_FAMILIAR_US = 200.0
 TARGET_NOVEL_US = 500.0
 TARGET_BATCH_PLANS_PER_S = 20_000.0
 GAP_RANGE_M = (0.03, 0.50)  # §3.3: initial hand 3–50 cm from the object surface
-PALM_FACE_M = 0.06  # palm frame origin to palm face (as services.sim.grasp_data)
+PALM_FACE_M = 0.06  # palm frame origin to palm face (as services.sim.grasp.data)
 CYLINDER = (0.04, 0.075)  # radius, half height, m
 WARMUP = 200
 
@@ -135,8 +135,8 @@ def synthetic_grasps(n: int, seed: int) -> np.ndarray:
 def dataset_grasps(path: Path) -> tuple[np.ndarray, Callable[[np.ndarray], np.ndarray], str]:
     """X = [h, quat_to_o6(quat), θ] of a dataset folder, its surface distance along rays
     from the centre (pybullet ray test on the dataset's object), and the object's name."""
-    from services.sim.grasp_data import read_dataset
-    from services.sim.grasp_world import GraspWorld
+    from services.sim.grasp.data import read_dataset
+    from services.sim.grasp.world import GraspWorld
 
     ds = read_dataset(path)
     X = np.c_[ds.h_m, quat_to_o6(ds.quat_wxyz), ds.theta_rad]
@@ -354,7 +354,7 @@ def report(r: dict[str, Any]) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", type=Path, help="dataset folder (services.sim.grasp_data)")
+    ap.add_argument("--data", type=Path, help="dataset folder (services.sim.grasp.data)")
     k = ap.add_mutually_exclusive_group()
     k.add_argument("--components", type=int, default=20, help="K (default 20)")
     k.add_argument("--bic", action="store_true", help="choose K by BIC (slow)")

@@ -32,10 +32,10 @@ from typing import Any
 
 from learning.grasp import GraspModel
 from learning.superquadric import CompoundGraspModel, parse_compound
-from services.sim.grasp_catalogue import FAMILIAR, PRIMITIVES, compound_path
-from services.sim.grasp_data import GraspDataset, generate
-from services.sim.grasp_exec import bench_plans
-from services.sim.grasp_world import ObjectSpec, compound_spec
+from services.sim.grasp.catalogue import FAMILIAR, PRIMITIVES, compound_path
+from services.sim.grasp.data import GraspDataset, generate
+from services.sim.grasp.execute import bench_plans
+from services.sim.grasp.world import ObjectSpec, compound_spec
 
 FAMILIAR_OBJECTS = ("cylinder", "cuboid", "duck", "teddy", "mug")
 NOVEL_OBJECTS = ("novel_object", "spray_flask", "bedside_table")

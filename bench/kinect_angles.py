@@ -13,8 +13,8 @@ import numpy as np
 
 from learning.arm_angles import ANGLE_NAMES
 from learning.kinect_motion import lowpass, skeleton_to_angles
-from services.sim.bottle import JOINT_NAMES
-from services.sim.boxes import BOX_SETUPS, make_box_demonstration
+from services.sim.bottle.demonstration import JOINT_NAMES
+from services.sim.boxes.demonstration import BOX_SETUPS, make_box_demonstration
 from services.sim.devices import sample_device
 
 

@@ -31,8 +31,8 @@ from threadpoolctl import threadpool_limits
 
 from learning.mimesis import LeftToRightHMM, generate, mix
 from services.mimesis_tasks import infer, lift_box, measure_effects, recognize_file
-from services.sim.boxes import BOX_TASKS
-from services.trainer.mimesis import (
+from services.sim.boxes.demonstration import BOX_TASKS
+from services.trainer.boxes import (
     load_mimesis,
     quiet_hmmlearn,
     read_motion,

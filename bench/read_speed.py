@@ -27,7 +27,8 @@ import schemas
 from recorder.raw import RawWriter, metadata_json
 from recorder.reading import read_recording
 from services.sensors.messages import prepare
-from services.sim import bottle, devices
+from services.sim import devices
+from services.sim.bottle import demonstration as bottle
 
 RIG = "bench1"
 HOST_T0_NS = 1_760_000_000_000_000_000  # host clock at the first demonstration, unix ns

@@ -7,7 +7,7 @@ cycle and the wall time; then whether the thesis' expectation holds for the modu
 cluster3 the most frequent dominant module on b1, cluster2 on b4. A run that fails is
 reported and the bench goes on (exit code 0: it is a measurement).
 
-``--model DIR`` takes a folder written by ``pbdlab train mosaic``; without it the 7 training
+``--model DIR`` takes a folder written by ``pbdlab train bottle``; without it the 7 training
 setups × 3 trials are simulated (seed 0), aligned and trained on first (not timed).
 
     python -m bench.run_bottles [--model DIR] [--json OUT]
@@ -57,8 +57,8 @@ def expectation(r: dict[str, Any]) -> str:
 
 def train_default(out: Path) -> None:
     from services.align_files import simulate_aligned_dataset
-    from services.sim.bottle import TRAINING_SETUPS
-    from services.trainer.mosaic import TrainConfig, train_mosaic
+    from services.sim.bottle.demonstration import TRAINING_SETUPS
+    from services.trainer.bottle import TrainConfig, train_mosaic
 
     data = out.parent / "dataset"
     simulate_aligned_dataset(data, TRAINING_SETUPS, 3, 0, jobs=2)

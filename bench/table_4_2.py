@@ -31,8 +31,8 @@ from learning.clustering import (
 )
 from learning.dtw import distance_matrix, normalise
 from services.align_files import simulate_aligned_dataset
-from services.sim.bottle import TRAINING_SETUPS, table_4_2_cluster
-from services.trainer.dataset import Cycle, DatasetError, load_cycles
+from services.sim.bottle.demonstration import TRAINING_SETUPS, table_4_2_cluster
+from services.trainer.bottle_dataset import Cycle, DatasetError, load_cycles
 
 
 def table_cluster(setup: str, cycle: int) -> str:

@@ -1,4 +1,4 @@
-"""Training speed: the DTW matrix against dtaidistance's own, and ``pbdlab train mosaic`` whole.
+"""Training speed: the DTW matrix against dtaidistance's own, and ``pbdlab train bottle`` whole.
 
 Dataset: the 7 training setups × 3 trials, simulated (``--seed``, default 0) and aligned
 without zenoh (setup, not timed), or the ``*.aligned.mcap`` files of ``--dataset DIR``.
@@ -10,7 +10,7 @@ and, alternating in the same process, the baseline ``dtaidistance.dtw_ndim.dista
 untimed warm-up each; target ours / theirs ≤ 1.2. The Spearman correlation of the two
 matrices' upper triangles is printed for information (the definitions differ).
 
-Whole training: ``python -m services.cli train mosaic DIR --out OUT`` in a fresh process,
+Whole training: ``python -m services.cli train bottle DIR --out OUT`` in a fresh process,
 wall clock, and the stage times it wrote to ``OUT/report/report.json``.
 
     python -m bench.train_mosaic [--dataset DIR] [--repeats 3] [--seed 0] [--json OUT]
@@ -36,8 +36,8 @@ from scipy.stats import spearmanr
 
 from learning.dtw import distance_matrix, normalise
 from services.align_files import simulate_aligned_dataset
-from services.sim.bottle import TRAINING_SETUPS
-from services.trainer.dataset import load_cycles
+from services.sim.bottle.demonstration import TRAINING_SETUPS
+from services.trainer.bottle_dataset import load_cycles
 
 TARGET_RATIO = 1.2
 JOBS = 2
@@ -67,11 +67,11 @@ def time_dtw(series: list[np.ndarray], repeats: int) -> dict[str, Any]:
 
 
 def time_training(folder: Path) -> dict[str, Any]:
-    """``pbdlab train mosaic`` as a subprocess: wall s, and its report's stage times, s."""
+    """``pbdlab train bottle`` as a subprocess: wall s, and its report's stage times, s."""
     with tempfile.TemporaryDirectory(prefix="pbdlab-train-bench-") as tmp:
         out = Path(tmp) / "model"
         t0 = time.perf_counter()
-        proc = subprocess.run([sys.executable, "-m", "services.cli", "train", "mosaic",
+        proc = subprocess.run([sys.executable, "-m", "services.cli", "train", "bottle",
                                str(folder), "--out", str(out)], capture_output=True, text=True)
         wall = time.perf_counter() - t0
         if proc.returncode != 0:
@@ -119,10 +119,10 @@ def main() -> None:
     print(f"  Spearman ρ of the upper triangles (thesis vs dtaidistance definition): "
           f"{dtw['spearman']:.4f}")
     if "error" in train:
-        print(f"train mosaic FAILED after {train['wall_s']:.1f} s: {train['error']}")
+        print(f"train bottle FAILED after {train['wall_s']:.1f} s: {train['error']}")
     else:
         stages = ", ".join(f"{k} {v:.2f}" for k, v in train["stages_s"].items())
-        print(f"train mosaic (fresh process): {train['wall_s']:.1f} s wall, {train['clusters']} "
+        print(f"train bottle (fresh process): {train['wall_s']:.1f} s wall, {train['clusters']} "
               f"clusters; stages s: {stages}; rest (start-up, imports, writing the folder) "
               f"{train['other_s']:.2f}")
     if args.json is not None:

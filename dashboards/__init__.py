@@ -3,7 +3,7 @@
 - :mod:`dashboards.view`: ``mcap_to_rrd`` (an .rrd with the layout embedded), ``serve`` (native
   or web viewer), ``is_aligned`` (by the MCAP header's profile), ``read_recording``,
   ``ViewError``. Either kind of file opens; the header picks the layout.
-- :mod:`dashboards.bottle`: the raw bottle-cap layout (``blueprint``) and ``log_recording``, on
+- :mod:`dashboards.raw`: the raw bottle-cap layout (``blueprint``) and ``log_recording``, on
   host receive time.
 - :mod:`dashboards.aligned`: the aligned layout (``blueprint``, after the thesis' Fig. 4-9:
   torque, cap angle and grip force with each turning cycle marked) and ``log_aligned``, on the

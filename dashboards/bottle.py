@@ -1,161 +1,107 @@
-"""Rerun layout and logging for a raw bottle-cap recording.
+"""Rerun layout and logging for a robot run opening a bottle (thesis Figs. 4-13 to 4-16).
 
-Entities: ``/ft/{force,torque}_{x,y,z}`` (N, N·m), ``/tactile/sum`` (N),
-``/tactile/pressure_kpa`` (kPa, one series per patch), ``/mocap/<body>`` (poses in the mocap
-world, m), ``/kinect/skeleton`` (joint points in the camera frame, m), ``/session`` (events).
-Everything is on one timeline, ``receive_time``: host receive time since the first message.
+The cap's accumulated displacement, the torque on the bottle's sensor, the grip force and
+each module's responsibility factor, every turning cycle its own coloured series
+(``/torque/cycles/3``). Rerun plots against the time panel's timeline, so every turning tick
+is on two: ``displacement_mrad`` (the cap's accumulated displacement, milliradians; the
+default, for torque and responsibilities against displacement as in Figs. 4-13 to 4-16) and
+``t`` (s since the run started; the cap displacement plot needs it). ``/cycles`` has one text
+row per cycle (dominant module, peak torque).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from collections.abc import Sequence
 
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-if TYPE_CHECKING:
-    from recorder.reading import Events, Poses, RecordingArrays, Skeleton, Tactile, Wrench
+from dashboards.aligned import cycle_color
+from dashboards.rrd import write_rrd
 
-RECEIVE_TIME = "receive_time"
-TORQUE_Z = "/ft/torque_z"
-FORCE_Z = "/ft/force_z"
-TACTILE_SUM = "/tactile/sum"
-TACTILE_PATCHES = "/tactile/pressure_kpa"
-SKELETON = "/kinect/skeleton"
+TIME = "t"
+DISPLACEMENT = "displacement_mrad"
+CAP = "/cap_displacement"
+TORQUE = "/torque"
+RESPONSIBILITY = "/responsibility"
+GRIP = "/grip_force"
+CYCLES = "/cycles"
 
-AXIS_LENGTH_M = 0.03
-CAP_HALF_SIZE_M = (0.016, 0.016, 0.008)
-HAND_RADIUS_M = 0.012
-JOINT_RADIUS_M = 0.02
-
-_CAP_RGB = (200, 60, 60)
-_TRACKED_RGB = (80, 200, 120)
-_INFERRED_RGB = (230, 170, 60)
+# Module colours: the thesis' clusters 1, 2, 3 in red, green, blue, then more.
+_MODULE_RGB = ((214, 39, 40), (44, 160, 44), (31, 119, 180), (255, 127, 14), (148, 103, 189))
 
 
 def blueprint() -> rrb.Blueprint:
-    """Torque, force and tactile plots on the left; cap, hand and skeleton on the right."""
-    plots = rrb.Vertical(
-        rrb.TimeSeriesView(name="Torque about the bottle axis (N·m)", contents=[TORQUE_Z]),
-        rrb.TimeSeriesView(name="Push and grip force (N)", contents=[FORCE_Z, TACTILE_SUM]),
-        rrb.Tabs(
-            rrb.TimeSeriesView(name="Tactile sum (N)", contents=[TACTILE_SUM]),
-            rrb.TimeSeriesView(name="Tactile patches (kPa)", contents=[TACTILE_PATCHES]),
-        ),
-    )
-    scenes = rrb.Vertical(
-        rrb.Tabs(
-            rrb.Spatial3DView(name="Cap and hand (mocap)", origin="/mocap"),
-            rrb.Spatial3DView(name="Skeleton (Kinect)", origin="/kinect"),
-        ),
-        rrb.TextLogView(name="Session", origin="/session"),
-        row_shares=[4, 1],
-    )
+    """Displacement over time on top; torque and responsibilities over displacement below."""
     return rrb.Blueprint(
-        rrb.Horizontal(plots, scenes, column_shares=[3, 2]),
-        rrb.TimePanel(timeline=RECEIVE_TIME),
+        rrb.Vertical(
+            rrb.TimeSeriesView(name="Cap displacement (rad) over time (s)", origin=CAP),
+            rrb.Horizontal(
+                rrb.TimeSeriesView(name="Torque (N·m) over displacement (mrad)", origin=TORQUE),
+                rrb.TimeSeriesView(name="Responsibility factors over displacement (mrad)",
+                                   origin=RESPONSIBILITY),
+            ),
+            rrb.Horizontal(
+                rrb.TimeSeriesView(name="Grip force (N) over displacement (mrad)", origin=GRIP),
+                rrb.TextLogView(name="Cycles", origin=CYCLES),
+            ),
+            row_shares=[2, 3, 2],
+        ),
+        rrb.TimePanel(timeline=DISPLACEMENT),
     )
 
 
-def log_recording(
-    rec: rr.RecordingStream, data: RecordingArrays, *, strict: bool | None = None
-) -> None:
-    """Log decoded arrays into ``rec`` column by column (one ``send_columns`` per series).
+def module_color(k: int) -> tuple[int, int, int]:
+    """Colour of module ``k`` (0-based) in the responsibility plot."""
+    return _MODULE_RGB[k % len(_MODULE_RGB)]
 
-    ``strict`` as in Rerun: True raises on data it cannot log; None or False warns and goes on.
+
+def log_run(rec: rr.RecordingStream, *, t_s: np.ndarray, cap_rad: np.ndarray,
+            cycle: np.ndarray, turning: np.ndarray, torque_nm: np.ndarray, grip_n: np.ndarray,
+            responsibilities: np.ndarray, module_names: Sequence[str],
+            cycle_notes: Sequence[str], strict: bool | None = None) -> None:
+    """Log one run column by column.
+
+    Arrays are per control tick (n,): ``t_s`` s, ``cap_rad`` the cap's accumulated
+    displacement (rad), ``cycle`` the 1-based cycle, ``turning`` whether the hand turned in
+    that tick, ``torque_nm``, ``grip_n``; ``responsibilities`` (n, K). ``cycle_notes`` has
+    one line per cycle.
     """
-    out = _Logger(rec, data.start_ns, strict)
-    session = data.metadata.get("session", {})
-    rec.send_recording_name(session.get("session_id") or data.path.stem)
-    rec.send_recording_start_time_nanos(data.start_ns)
-    for name, values in sorted(data.metadata.items()):
-        if values:
-            rec.send_property(name, rr.AnyValues(**values))  # type: ignore[arg-type]
-    if data.wrench is not None:
-        _log_wrench(out, data.wrench)
-    if data.tactile is not None:
-        _log_tactile(out, data.tactile)
-    out.static("/mocap", rr.TransformAxes3D(AXIS_LENGTH_M * 3))
-    for body, poses in sorted(data.poses.items()):
-        _log_poses(out, body, poses)
-    if data.skeleton is not None:
-        _log_skeleton(out, data.skeleton)
-    if data.events is not None:
-        _log_events(out, data.events)
+    t = np.asarray(t_s, dtype=np.float64)
+    time_index = [rr.TimeColumn(TIME, duration=np.round(t * 1e9).astype("timedelta64[ns]"))]
+    rec.log(CAP, rr.SeriesLines(names="cap displacement (rad)", colors=[(200, 60, 60)]),
+            static=True, strict=strict)
+    rec.send_columns(CAP, time_index, rr.Scalars.columns(scalars=cap_rad), strict=strict)
+    mrad = np.round(np.asarray(cap_rad) * 1e3).astype(np.int64)
+    turning = np.asarray(turning, dtype=bool)
+    t_ns = np.round(t * 1e9).astype("timedelta64[ns]")
+    for k in np.unique(np.asarray(cycle)[turning]):
+        m = turning & (np.asarray(cycle) == k)
+        index = [rr.TimeColumn(DISPLACEMENT, sequence=mrad[m]),
+                 rr.TimeColumn(TIME, duration=t_ns[m])]
+        for root, values, unit in ((TORQUE, torque_nm, "N·m"), (GRIP, grip_n, "N")):
+            path = f"{root}/cycles/{int(k)}"
+            rec.log(path, rr.SeriesLines(names=f"cycle {int(k)} ({unit})",
+                                         colors=[cycle_color(int(k))]), static=True,
+                    strict=strict)
+            rec.send_columns(path, index, rr.Scalars.columns(scalars=np.asarray(values)[m]),
+                             strict=strict)
+        for j, name in enumerate(module_names):
+            path = f"{RESPONSIBILITY}/{name}/cycle_{int(k)}"
+            rec.log(path, rr.SeriesLines(names=name, colors=[module_color(j)]), static=True,
+                    strict=strict)
+            rec.send_columns(path, index,
+                             rr.Scalars.columns(scalars=np.asarray(responsibilities)[m, j]),
+                             strict=strict)
+    if len(cycle_notes):
+        starts = [float(t[np.argmax(np.asarray(cycle) == k + 1)]) for k in range(len(cycle_notes))]
+        rec.send_columns(CYCLES, [rr.TimeColumn(TIME, duration=np.round(
+            np.asarray(starts) * 1e9).astype("timedelta64[ns]"))],
+            rr.TextLog.columns(text=list(cycle_notes), level=["INFO"] * len(cycle_notes)),
+            strict=strict)
 
 
-@dataclass(frozen=True)
-class _Logger:
-    """One recording stream, its timeline zero (unix ns) and its strictness."""
-
-    rec: rr.RecordingStream
-    start_ns: int
-    strict: bool | None
-
-    def static(self, path: str, *archetypes: rr.AsComponents) -> None:
-        self.rec.log(path, *archetypes, static=True, strict=self.strict)
-
-    def columns(self, path: str, receive_ns: np.ndarray, columns: rr.ComponentColumnList) -> None:
-        since_start = (receive_ns - self.start_ns).astype("timedelta64[ns]")
-        index = [rr.TimeColumn(RECEIVE_TIME, duration=since_start)]
-        self.rec.send_columns(path, index, columns, strict=self.strict)
-
-
-def _log_wrench(out: _Logger, w: Wrench) -> None:
-    for quantity, values, unit in (("force", w.force_n, "N"), ("torque", w.torque_nm, "N·m")):
-        for axis, column in zip("xyz", values.T, strict=True):
-            path = f"/ft/{quantity}_{axis}"
-            out.static(path, rr.SeriesLines(names=f"{quantity}_{axis} ({unit})"))
-            out.columns(path, w.receive_ns, rr.Scalars.columns(scalars=column))
-
-
-def _log_tactile(out: _Logger, t: Tactile) -> None:
-    n_frames, n_patches = t.pressure_kpa.shape
-    total = t.total_force_n()
-    if total is not None:
-        out.static(TACTILE_SUM, rr.SeriesLines(names="tactile Σ p·A (N)"))
-        out.columns(TACTILE_SUM, t.receive_ns, rr.Scalars.columns(scalars=total))
-    if n_patches:
-        out.static(TACTILE_PATCHES, rr.SeriesLines(names=list(t.patch_names)))
-        columns = rr.Scalars.columns(scalars=t.pressure_kpa.astype(np.float64).ravel())
-        lengths = np.full(n_frames, n_patches)
-        out.columns(TACTILE_PATCHES, t.receive_ns, columns.partition(lengths=lengths))
-
-
-def _log_poses(out: _Logger, body: str, p: Poses) -> None:
-    path = f"/mocap/{body}"
-    marker: rr.Boxes3D | rr.Points3D
-    if body == "cap":
-        marker = rr.Boxes3D(half_sizes=[CAP_HALF_SIZE_M], colors=[_CAP_RGB], labels=[body])
-    else:
-        marker = rr.Points3D([[0.0, 0.0, 0.0]], radii=HAND_RADIUS_M, labels=[body])
-    out.static(path, marker, rr.TransformAxes3D(AXIS_LENGTH_M))
-    columns = rr.Transform3D.columns(translation=p.translation_m, quaternion=p.rotation_xyzw)
-    out.columns(path, p.receive_ns, columns)
-
-
-def _log_skeleton(out: _Logger, s: Skeleton) -> None:
-    path = SKELETON
-    # Joint names live in one annotation context; each point carries only its joint index.
-    names = list(enumerate(s.joint_names))
-    joints = rr.ClassDescription(info=(0, "joint"), keypoint_annotations=names)
-    out.static(path, rr.AnnotationContext([joints]))
-    seen = (s.state > 0) & np.isfinite(s.position_m).all(axis=2)
-    frame, joint = np.nonzero(seen)
-    tracked = s.state[frame, joint] == 2
-    colors = np.where(tracked[:, None], _TRACKED_RGB, _INFERRED_RGB).astype(np.uint8)
-    columns = rr.Points3D.columns(
-        positions=s.position_m[frame, joint],
-        colors=colors,
-        radii=np.full(len(frame), JOINT_RADIUS_M, dtype=np.float32),
-        class_ids=np.zeros(len(frame), dtype=np.uint16),
-        keypoint_ids=joint.astype(np.uint16),
-    )
-    out.columns(path, s.receive_ns, columns.partition(lengths=seen.sum(axis=1)))
-
-
-def _log_events(out: _Logger, e: Events) -> None:
-    columns = rr.TextLog.columns(text=list(e.text), level=["INFO"] * len(e.text))
-    out.columns("/session", e.receive_ns, columns)
+def write_run_rrd(path: str, title: str, **arrays: object) -> None:
+    """Save a run as ``.rrd`` with :func:`blueprint` as its default layout."""
+    write_rrd(path, "pbdlab-run", title, blueprint(), log_run, **arrays)

@@ -22,7 +22,7 @@ from urllib.parse import quote
 import rerun as rr
 import rerun.blueprint as rrb
 
-from dashboards import aligned, bottle
+from dashboards import aligned, raw
 from recorder.reading import (
     RecordingArrays,
     RecordingReadError,
@@ -158,12 +158,12 @@ def is_aligned(path: str | os.PathLike[str]) -> bool:
 def _open(mcap_path: str | os.PathLike[str], rig: str | None) -> _Dashboard:
     """Read either kind of file and pick its layout and logger."""
     if not is_aligned(mcap_path):
-        raw = read_recording(mcap_path, rig=rig)
+        data_raw = read_recording(mcap_path, rig=rig)
         return _Dashboard(
-            blueprint=bottle.blueprint(),
-            log=lambda rec, strict: bottle.log_recording(rec, raw, strict=strict),
-            recording_id=recording_id(raw),
-            summary=ViewSummary.of(raw),
+            blueprint=raw.blueprint(),
+            log=lambda rec, strict: raw.log_recording(rec, data_raw, strict=strict),
+            recording_id=recording_id(data_raw),
+            summary=ViewSummary.of(data_raw),
         )
     from recorder.aligned_io import read_aligned
 

@@ -25,7 +25,7 @@ def _speed(text: str) -> float:
 
 
 def _setup(text: str) -> str:
-    from services.sim.bottle import parse_setup
+    from services.sim.bottle.demonstration import parse_setup
 
     try:
         return parse_setup(text).name
@@ -34,7 +34,7 @@ def _setup(text: str) -> str:
 
 
 def _any_setup(text: str) -> str:
-    from services.sim.worlds import check_setup
+    from services.sim.setups import check_setup
 
     try:
         return check_setup(text)
@@ -43,7 +43,7 @@ def _any_setup(text: str) -> str:
 
 
 def _box_setups(text: str) -> tuple[str, ...]:
-    from services.sim.boxes import BOX_SETUPS, is_box_setup
+    from services.sim.boxes.demonstration import BOX_SETUPS, is_box_setup
 
     out = tuple(s.strip() for s in text.split(",") if s.strip())
     for s in out:
@@ -190,7 +190,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("train", help="learn models from an aligned dataset")
     kind = p.add_subparsers(dest="model", required=True, metavar="MODEL")
     t = kind.add_parser(
-        "mosaic", help="DTW-cluster the turning cycles into modules; forward/inverse GMMs each",
+        "bottle", help="bottle skill: DTW-cluster the cycles into modules, GMMs each (ch. 4)",
         description="Thesis ch. 4: the first cycles of every aligned trial as {s, τ, F}, DTW "
                     "distances, Algorithm 1 with a threshold from same-setup same-cycle "
                     "repeats, then a forward and an inverse GMM per cluster (components by "
@@ -223,7 +223,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--seed", type=int, default=0, help="seed of the fit (default 0)")
 
     t = kind.add_parser(
-        "mimesis", help="learn motion primitives from box demonstrations (thesis ch. 5)",
+        "boxes", help="boxes skill: learn motion primitives from box demonstrations (ch. 5)",
         description="Reads every *.raw.mcap in DIR (pbdlab collect boxes), converts the "
                     "Kinect skeleton to 8 arm angles at 30 Hz, filters each demonstration at "
                     "1, 5 and 10 Hz, fits one left-to-right HMM (one full-covariance Gaussian "
@@ -239,7 +239,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="skip the cross-validation of the state count (faster)")
     t.add_argument("--seed", type=int, default=0, help="seed of the fits (default 0)")
 
-    p = sub.add_parser("mimesis", help="use a mimesis model: generate, recognise, command, "
+    p = sub.add_parser("boxes", help="use a boxes (mimesis) model: generate, recognise, command, "
                                        "effects")
     act = p.add_subparsers(dest="action", required=True, metavar="ACTION")
     m = act.add_parser("generate", help="generate a motion from a mixture of proto-symbols",
@@ -378,7 +378,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "the command from the inverse models, plus the compensational torque), "
                     "release; four cycles, then more until the cap lifts. The run is "
                     "published on zenoh; --out records it.")
-    r.add_argument("--model", type=Path, required=True, help="model folder (pbdlab train mosaic)")
+    r.add_argument("--model", type=Path, required=True, help="model folder (pbdlab train bottle)")
     r.add_argument("--bottle", choices=("b1", "b2", "b3", "b4", "b5", "b6"), required=True,
                    help="bottle to open (b1, b4 trained on; b5, b6 novel)")
     r.add_argument("--tight", action="store_true",
@@ -397,7 +397,7 @@ def build_parser() -> argparse.ArgumentParser:
     r = kind.add_parser(
         "boxes", help="lift a box of a given size or height with a generated motion (§5.3)",
         description="Infers the mixing coefficients for the wanted box from an effects table "
-                    "(pbdlab mimesis effects; measured now and kept in the model folder if "
+                    "(pbdlab boxes effects; measured now and kept in the model folder if "
                     "none is given), generates the motion and executes it on the two-arm "
                     "robot in pybullet. Success: the box lifted at least 5 cm and held 1 s "
                     "without slipping.")

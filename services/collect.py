@@ -16,8 +16,8 @@ from mcap.reader import make_reader
 from tqdm import tqdm
 
 from recorder.errors import PbdlabError
-from services.sim.bottle import TRAINING_SETUPS
-from services.sim.worlds import check_setup, make_world
+from services.sim.bottle.demonstration import TRAINING_SETUPS
+from services.sim.setups import check_setup, make_world
 from services.transport import free_loopback_endpoint
 
 RECORDER_READY_TIMEOUT_S = 60.0

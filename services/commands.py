@@ -24,7 +24,7 @@ def _devices(text: str) -> tuple[str, ...]:
 
 def cmd_sensors(args: argparse.Namespace) -> int:
     from services.sensors.rig import DeviceNode, RigConfig, run_rig
-    from services.sim.worlds import world_devices
+    from services.sim.setups import world_devices
 
     with open_session(_transport(args)) as session:
         if args.device == "rig":
@@ -113,7 +113,7 @@ def cmd_recover(args: argparse.Namespace) -> int:
 
 def cmd_collect(args: argparse.Namespace) -> int:
     from services.collect import CollectConfig, collect_dataset
-    from services.sim.boxes import BOX_SETUPS
+    from services.sim.boxes.demonstration import BOX_SETUPS
 
     default = {"setups": BOX_SETUPS} if args.task == "boxes" else {}
     cfg = CollectConfig(out=args.out, trials=args.trials, speed=args.speed, seed=args.seed,
@@ -268,10 +268,10 @@ def demo_grasps(args: argparse.Namespace) -> int:
 
     from learning.grasp import GraspModel
     from learning.superquadric import CompoundGraspModel, parse_compound
-    from services.sim.grasp_catalogue import FAMILIAR, PRIMITIVES, compound_path
-    from services.sim.grasp_data import generate
-    from services.sim.grasp_exec import bench_plans
-    from services.sim.grasp_world import compound_spec
+    from services.sim.grasp.catalogue import FAMILIAR, PRIMITIVES, compound_path
+    from services.sim.grasp.data import generate
+    from services.sim.grasp.execute import bench_plans
+    from services.sim.grasp.world import compound_spec
 
     print(f"\nGrasp planning (thesis ch. 3): SMALL models trained now, {DEMO_GRASP_CANDIDATES} "
           f"lattice poses per object (the README's figures use 20000), cut-off "
@@ -328,7 +328,7 @@ def demo_boxes(args: argparse.Namespace) -> int:
 
     from services.collect import CollectConfig, collect_dataset
     from services.mimesis_tasks import infer, lift_box, measure_effects
-    from services.trainer.mimesis import load_mimesis, train_mimesis
+    from services.trainer.boxes import load_mimesis, train_mimesis
 
     print(f"\nMotion primitives (thesis ch. 5): grasping the smallest and the biggest box, "
           f"{DEMO_BOX_TRIALS} demonstrations each, seen by the Kinect")
@@ -367,8 +367,8 @@ def demo_robot(args: argparse.Namespace) -> int:
     """The demo's second half: learn from a reduced dataset, open a bottle never seen."""
     from services.align_files import align_dataset
     from services.collect import CollectConfig, collect_dataset
-    from services.controller.run import RunRequest, run_request
-    from services.trainer.mosaic import train_mosaic
+    from services.controller.bottle_run import RunRequest, run_request
+    from services.trainer.bottle import train_mosaic
 
     trials = 2
     print(f"\nLearning the skill (thesis ch. 4) from a REDUCED dataset: the 7 setups of "
@@ -432,13 +432,13 @@ def align_summary(report: dict[str, object]) -> list[str]:
 def cmd_train(args: argparse.Namespace) -> int:
     if args.model == "grasp":
         return train_grasp_cmd(args)
-    if args.model == "mimesis":
+    if args.model == "boxes":
         from services import mimesis_cmds
 
         return mimesis_cmds.train(args)
     from tqdm import tqdm
 
-    from services.trainer.mosaic import TrainConfig, train_mosaic
+    from services.trainer.bottle import TrainConfig, train_mosaic
 
     if args.cycles < 1:
         raise PbdlabError(f"--cycles must be ≥ 1, got {args.cycles}")
@@ -481,7 +481,7 @@ def mosaic_summary(report: dict[str, object], out: Path) -> str:
     return "\n".join(lines)
 
 
-def cmd_mimesis(args: argparse.Namespace) -> int:
+def cmd_boxes(args: argparse.Namespace) -> int:
     from services import mimesis_cmds
 
     return mimesis_cmds.mimesis(args)
@@ -492,7 +492,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         from services import mimesis_cmds
 
         return mimesis_cmds.run_boxes(args)
-    from services.controller.run import RunRequest, run_request
+    from services.controller.bottle_run import RunRequest, run_request
 
     if args.max_cycles < 1:
         raise PbdlabError(f"--max-cycles must be ≥ 1, got {args.max_cycles}")
@@ -543,8 +543,8 @@ def train_grasp_cmd(args: argparse.Namespace) -> int:
 
 
 def _grasp_spec(args: argparse.Namespace) -> object:
-    from services.sim.grasp_catalogue import COMPOUNDS, compound_path, object_spec
-    from services.sim.grasp_world import ObjectSpec
+    from services.sim.grasp.catalogue import COMPOUNDS, compound_path, object_spec
+    from services.sim.grasp.world import ObjectSpec
 
     try:
         if args.object is not None:
@@ -555,7 +555,7 @@ def _grasp_spec(args: argparse.Namespace) -> object:
                 raise ValueError(f"--superquadric {args.superquadric!r}: expected five positive "
                                  f"numbers a1,a2,a3,e1,e2")
             return ObjectSpec("superquadric", tuple(v[:3]), exponents=(v[3], v[4]))
-        from services.sim.grasp_world import compound_spec
+        from services.sim.grasp.world import compound_spec
 
         path = compound_path(args.compound) if args.compound in COMPOUNDS else Path(
             args.compound)
@@ -567,7 +567,7 @@ def _grasp_spec(args: argparse.Namespace) -> object:
 def cmd_sim(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from services.sim.grasp_data import generate, write_dataset
+    from services.sim.grasp.data import generate, write_dataset
 
     if args.n < 1:
         raise PbdlabError(f"--n must be ≥ 1, got {args.n}")
@@ -636,8 +636,8 @@ def _compound_planner(path: Path, primitives: Path | None) -> tuple[Any, dict[st
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from services.sim.grasp_exec import bench_plans
-    from services.sim.grasp_world import GraspWorldConfig, ObjectSpec
+    from services.sim.grasp.execute import bench_plans
+    from services.sim.grasp.world import GraspWorldConfig, ObjectSpec
     from services.trainer.grasp import load_grasp_model
 
     if args.queries < 1:

@@ -1,4 +1,4 @@
-"""``pbdlab train mimesis``, ``pbdlab mimesis ...`` and ``pbdlab run boxes``."""
+"""``pbdlab train boxes``, ``pbdlab mimesis ...`` and ``pbdlab run boxes``."""
 
 from __future__ import annotations
 
@@ -30,7 +30,7 @@ def _write(path: Path, text: str) -> None:
 
 
 def train(args: argparse.Namespace) -> int:
-    from services.trainer.mimesis import train_mimesis
+    from services.trainer.boxes import train_mimesis
 
     if args.states == "auto":
         n_states: int | None = None
@@ -52,7 +52,7 @@ def train(args: argparse.Namespace) -> int:
 
 
 def _model(path: Path) -> Any:
-    from services.trainer.mimesis import load_mimesis
+    from services.trainer.boxes import load_mimesis
 
     return load_mimesis(path)
 
@@ -200,7 +200,7 @@ def run_boxes(args: argparse.Namespace) -> int:
         table = read_effects(path)
     else:
         pair = ("small", "big") if kind == "size" else ("high", "low")
-        _err(f"no effects table at {path}: measuring it now (pbdlab mimesis effects --pair "
+        _err(f"no effects table at {path}: measuring it now (pbdlab boxes effects --pair "
              f"{','.join(pair)})")
         table = _measure_and_keep(model, pair, kind, args.seed)
         _write(path, table.to_csv())

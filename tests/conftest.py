@@ -84,12 +84,12 @@ def run_cli(*args: str, timeout: float = 600) -> subprocess.CompletedProcess[str
 @pytest.fixture(scope="session")
 def trained_mosaic(tmp_path_factory: pytest.TempPathFactory) -> TrainedMosaic:
     """The thesis' 21 demonstrations (7 setups × 3 trials): ``pbdlab collect``, ``align``,
-    ``train mosaic``, once per test session (about a minute)."""
+    ``train bottle``, once per test session (about a minute)."""
     root = tmp_path_factory.mktemp("mosaic")
     raw, aligned, model = root / "raw", root / "aligned", root / "model"
     for args in (("collect", "bottle", "--out", str(raw), "--speed", "max"),
                  ("align", str(raw), "--out", str(aligned)),
-                 ("train", "mosaic", str(aligned), "--out", str(model))):
+                 ("train", "bottle", str(aligned), "--out", str(model))):
         res = run_cli(*args)
         assert res.returncode == 0, f"pbdlab {' '.join(args)}: {res.stderr[-2000:]}"
     return TrainedMosaic(raw, aligned, model, res.stdout)
@@ -106,14 +106,14 @@ class TrainedMimesis:
 @pytest.fixture(scope="session")
 def trained_mimesis(tmp_path_factory: pytest.TempPathFactory) -> TrainedMimesis:
     """Box demonstrations through the Kinect process and the recorder (``pbdlab collect
-    boxes``, 3 trials of each primitive, and trial 4 held out), ``train mimesis``: once per
+    boxes``, 3 trials of each primitive, and trial 4 held out), ``train boxes``: once per
     test session (about 40 s)."""
     root = tmp_path_factory.mktemp("mimesis")
     raw, held, model = root / "raw", root / "held", root / "model"
     for args in (("collect", "boxes", "--out", str(raw), "--speed", "max", "--trials", "3"),
                  ("collect", "boxes", "--out", str(held), "--speed", "max", "--trials", "1",
                   "--seed", "1"),
-                 ("train", "mimesis", str(raw), "--out", str(model))):
+                 ("train", "boxes", str(raw), "--out", str(model))):
         res = run_cli(*args)
         assert res.returncode == 0, f"pbdlab {' '.join(args)}: {res.stderr[-2000:]}"
     return TrainedMimesis(raw, model, held, res.stdout)

@@ -12,7 +12,8 @@ from scipy.optimize import least_squares
 
 from learning.arm_angles import ANGLE_NAMES, points_from_angles
 from recorder.errors import PbdlabError
-from services.sim.box_world import (
+from services.sim.boxes.demonstration import BOX_SETUPS, make_box_demonstration
+from services.sim.boxes.world import (
     FOREARM_M,
     JOINT_LIMITS_RAD,
     PALM_FACE_M,
@@ -31,7 +32,6 @@ from services.sim.box_world import (
     palm_positions,
     robot_urdf_path,
 )
-from services.sim.boxes import BOX_SETUPS, make_box_demonstration
 
 RATE_HZ = 30.0
 SCENE = BoxWorldConfig()  # a 0.30 m box at the default place, 0.30 m below the shoulders

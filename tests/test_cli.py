@@ -14,11 +14,11 @@ from tests.conftest import REPO, pbdlab_cmd
 COMMANDS = [[], ["demo"], ["sensors"], ["sensors", "rig"], ["sensors", "ft"],
             ["sensors", "mocap"], ["sensors", "tactile"], ["sensors", "kinect"], ["record"],
             ["recover"], ["collect"], ["collect", "bottle"], ["align"], ["view"], ["train"],
-            ["train", "mosaic"], ["train", "grasp"], ["run"], ["run", "bottle"], ["sim"],
+            ["train", "bottle"], ["train", "grasp"], ["run"], ["run", "bottle"], ["sim"],
             ["sim", "grasps"], ["plan"], ["plan", "grasp"], ["bench"], ["bench", "grasp"],
-            ["collect", "boxes"], ["train", "mimesis"], ["mimesis"], ["mimesis", "generate"],
-            ["mimesis", "recognize"], ["mimesis", "command"], ["mimesis", "effects"],
-            ["mimesis", "coefficient"], ["run", "boxes"]]
+            ["collect", "boxes"], ["train", "boxes"], ["boxes"], ["boxes", "generate"],
+            ["boxes", "recognize"], ["boxes", "command"], ["boxes", "effects"],
+            ["boxes", "coefficient"], ["run", "boxes"]]
 
 
 def run(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
@@ -39,8 +39,8 @@ def test_every_command_has_help(cmd):
     (["collect", "bottle", "--out", "/tmp/pbdlab-x", "--setups", "b1c3,zz"], "zz"),
     (["collect", "boxes", "--out", "/tmp/pbdlab-x", "--setups", "box_huge"], "box_huge"),
     (["sensors", "rig", "--setup", "box_small", "--devices", "ft"], "watched only by kinect"),
-    (["train", "mimesis", "/nonexistent/boxes", "--out", "/tmp/pbdlab-m"], "/nonexistent/boxes"),
-    (["mimesis", "generate", "--model", "/nonexistent/m", "--mix", "small=1"], "/nonexistent/m"),
+    (["train", "boxes", "/nonexistent/boxes", "--out", "/tmp/pbdlab-m"], "/nonexistent/boxes"),
+    (["boxes", "generate", "--model", "/nonexistent/m", "--mix", "small=1"], "/nonexistent/m"),
     (["view", "/nonexistent/y.mcap", "--out", "/tmp/y.rrd"], "/nonexistent/y.mcap"),
     (["align", "/nonexistent/z.raw.mcap", "--out", "/tmp/z.mcap"], "/nonexistent/z.raw.mcap"),
     (["align", "/nonexistent/z.raw.mcap", "--out", "/tmp/z.mcap", "--cutoff-hz", "70"],

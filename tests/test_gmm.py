@@ -11,7 +11,7 @@ from sklearn.exceptions import NotFittedError
 
 from learning.gmm import GMM, Selection, select_n_components
 from learning.mosaic import forward_rows, inverse_rows
-from services.sim.bottle import make_demonstration
+from services.sim.bottle.demonstration import make_demonstration
 
 
 def _cycle(setup: str, trial: int, index: int, seed: int = 0) -> np.ndarray:

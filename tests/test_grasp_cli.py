@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.sim.grasp_catalogue import compound_path
+from services.sim.grasp.catalogue import compound_path
 from tests.conftest import run_cli
 
 

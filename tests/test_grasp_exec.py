@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from learning.grasp import GraspModel
-from services.sim.grasp_catalogue import compound_path
-from services.sim.grasp_data import generate
-from services.sim.grasp_exec import bench_plans, draw_queries, execute
-from services.sim.grasp_world import GraspWorld, ObjectSpec, compound_spec
+from services.sim.grasp.catalogue import compound_path
+from services.sim.grasp.data import generate
+from services.sim.grasp.execute import bench_plans, draw_queries, execute
+from services.sim.grasp.world import GraspWorld, ObjectSpec, compound_spec
 
 FROM_BELOW = np.array([1.0, 0.0, 0.0, 0.0])  # palm normal +z: the hand points up
 # The novel object's cylinder (r 4 cm, z in ±7.5 cm) under its sphere: palm 11.5 cm below

@@ -11,8 +11,8 @@ import pytest
 
 from learning.grasp_quality import epsilon_quality
 from learning.superquadric import inside_outside
-from services.sim.grasp_data import generate, read_dataset, write_dataset
-from services.sim.grasp_world import (
+from services.sim.grasp.data import generate, read_dataset, write_dataset
+from services.sim.grasp.world import (
     GraspWorld,
     GraspWorldConfig,
     ObjectSpec,

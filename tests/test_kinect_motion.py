@@ -19,8 +19,8 @@ from learning.kinect_motion import (
     training_motions,
 )
 from recorder.errors import PbdlabError
-from services.sim.bottle import JOINT_NAMES
-from services.sim.boxes import BOX_SETUPS, BoxDemonstration, make_box_demonstration
+from services.sim.bottle.demonstration import JOINT_NAMES
+from services.sim.boxes.demonstration import BOX_SETUPS, BoxDemonstration, make_box_demonstration
 from services.sim.devices import DEVICE_SPECS, DeviceSamples, TrackingState, sample_device
 
 OFFSET_NS = 3_217_000_000  # device clocks do not start at 0

@@ -22,7 +22,7 @@ from learning.mosaic import (
     forward_rows,
     inverse_rows,
 )
-from services.sim.bottle import make_demonstration, table_4_2_groups
+from services.sim.bottle.demonstration import make_demonstration, table_4_2_groups
 
 
 def _cycle(setup: str, trial: int, index: int, seed: int = 0) -> np.ndarray:

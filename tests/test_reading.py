@@ -26,7 +26,8 @@ from recorder.raw import RawWriter, metadata_json
 from recorder.reading import RecordingArrays, RecordingReadError, read_recording
 from schemas import ForceTorque, FrameTransform, SessionEvent, SkeletonFrame, TactileFrame
 from services.sensors.messages import prepare
-from services.sim import bottle, devices
+from services.sim import devices
+from services.sim.bottle import demonstration as bottle
 
 RIG = "bench1"
 T0_NS = 1_760_000_000_000_000_000  # host clock at the start, unix ns

@@ -17,8 +17,9 @@ import schemas
 from recorder.capture import Capture, CaptureConfig
 from recorder.reading import read_recording
 from services.sensors.rig import RigConfig, RigError, run_rig
-from services.sim import bottle, devices
-from services.sim.boxes import make_box_demonstration
+from services.sim import devices
+from services.sim.bottle import demonstration as bottle
+from services.sim.boxes.demonstration import make_box_demonstration
 from tests.conftest import REPO, Procs, pbdlab_cmd
 
 SETUP, TRIAL, SEED = "b3c1", 2, 7

@@ -8,9 +8,9 @@ import numpy as np
 import pybullet as p
 import pytest
 
-from services.sim.bottle import BOTTLES, friction_torque
-from services.sim.robot_models import HAND_JOINTS
-from services.sim.robot_world import (
+from services.sim.bottle.demonstration import BOTTLES, friction_torque
+from services.sim.bottle.models import HAND_JOINTS
+from services.sim.bottle.world import (
     PAD_FRICTION,
     BottleWorld,
     Reading,

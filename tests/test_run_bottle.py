@@ -12,9 +12,9 @@ import pytest
 from mcap.reader import make_reader
 
 from services.controller.bottle import RunConfig, run_bottle
-from services.controller.run import RunRequest, run_request
-from services.sim.robot_world import BottleWorld, WorldConfig
-from services.trainer.mosaic import load_model
+from services.controller.bottle_run import RunRequest, run_request
+from services.sim.bottle.world import BottleWorld, WorldConfig
+from services.trainer.bottle import load_model
 from services.transport import TransportConfig, free_loopback_endpoint
 from tests.conftest import Procs, TrainedMosaic, pbdlab_cmd, run_cli
 

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from services.sim.bottle import (
+from services.sim.bottle.demonstration import (
     BOTTLES,
     JOINT_NAMES,
     PATCH_AREA_MM2,

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from recorder.errors import PbdlabError
-from services.sim.bottle import JOINT_NAMES, SETUPS
-from services.sim.boxes import (
+from services.sim.bottle.demonstration import JOINT_NAMES, SETUPS
+from services.sim.boxes.demonstration import (
     BOX_SETUPS,
     BOX_TASKS,
     CAMERA_POSITION_M,

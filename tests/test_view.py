@@ -19,7 +19,7 @@ import pytest
 from mcap.writer import CompressionType, Writer
 from rerun.chunk import RrdReader
 
-from dashboards.bottle import TORQUE_Z, blueprint
+from dashboards.raw import TORQUE_Z, blueprint
 from dashboards.view import ViewError, mcap_to_rrd, read_recording
 from schemas import (
     ForceTorque,

@@ -26,7 +26,7 @@ from recorder.errors import PbdlabError
 from services.sensors.messages import STREAMS, PreparedStream, prepare
 from services.sensors.player import declare_publisher, play, wait_matching
 from services.sim import devices
-from services.sim.worlds import World, check_setup, make_world, world_devices
+from services.sim.setups import World, check_setup, make_world, world_devices
 
 ALL_DEVICES = ("ft", "mocap", "tactile", "kinect")
 

@@ -18,8 +18,13 @@ from typing import Any
 import numpy as np
 
 from recorder.quaternion import quat_mul
-from services.sim.bottle import JOINT_NAMES, PATCH_AREA_MM2, PATCH_NAMES, Demonstration
-from services.sim.worlds import World, world_devices
+from services.sim.bottle.demonstration import (
+    JOINT_NAMES,
+    PATCH_AREA_MM2,
+    PATCH_NAMES,
+    Demonstration,
+)
+from services.sim.setups import World, world_devices
 
 __all__ = [
     "DEVICES",

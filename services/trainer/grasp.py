@@ -20,7 +20,7 @@ import numpy as np
 
 from learning.grasp import GraspModel, GraspPlan
 from recorder.errors import PbdlabError
-from services.sim.robot_models import hand_sha256  # imports no pybullet (which prints)
+from services.sim.bottle.models import hand_sha256  # imports no pybullet (which prints)
 from services.trainer.artifact import ArtifactError, file_sha256, read_artifact, write_artifact
 
 __all__ = ["GRASP_KIND", "GraspModelFile", "load_grasp_model", "parse_pose", "plan_json",
@@ -57,7 +57,7 @@ def train_grasp(data: Path, out: Path, *, seed: int = 0, n_components: int | Non
     """
     if not sigma > 0:
         raise PbdlabError(f"--sigma must be > 0, got {sigma}")
-    from services.sim.grasp_data import read_dataset
+    from services.sim.grasp.data import read_dataset
 
     tick = progress or (lambda _s: None)
     data = Path(data)

@@ -42,7 +42,7 @@ import numpy as np
 
 from learning.arm_angles import ANGLE_NAMES, angles_from_points, points_from_angles
 from recorder.errors import PbdlabError
-from services.sim.bottle import JOINT_NAMES, as_times
+from services.sim.bottle.demonstration import JOINT_NAMES, as_times
 
 __all__ = [
     "BOX_CENTRE_X_M",

@@ -37,8 +37,8 @@ import numpy as np
 import pybullet as p
 import pybullet_data
 
-from services.sim.robot_hand import DISTAL_RATIO, FINGERS
-from services.sim.robot_models import hand_urdf_path
+from services.sim.bottle.models import hand_urdf_path
+from services.sim.hand import DISTAL_RATIO, FINGERS
 
 __all__ = [
     "MESHES",
@@ -183,7 +183,7 @@ def compound_spec(doc: str | Path | Mapping[str, Any], *, names: Collection[str]
     :func:`learning.superquadric.parse_compound`) as an :class:`ObjectSpec`.
 
     Each primitive's ``name`` must be one of ``names`` (default: the primitives of
-    :mod:`services.sim.grasp_catalogue`, whose models a compound planner uses); a bad field
+    :mod:`services.sim.grasp.catalogue`, whose models a compound planner uses); a bad field
     raises ``ValueError`` naming it, e.g. ``primitives[1].a[2]: expected a positive number``.
     """
     from learning.superquadric import parse_compound
@@ -198,7 +198,7 @@ def compound_spec(doc: str | Path | Mapping[str, Any], *, names: Collection[str]
     except ValueError as exc:
         raise ValueError(f"{where}: {exc}") from None
     if names is None:
-        from services.sim.grasp_catalogue import PRIMITIVES
+        from services.sim.grasp.catalogue import PRIMITIVES
 
         names = PRIMITIVES
     parts = []

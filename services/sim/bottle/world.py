@@ -30,11 +30,11 @@ from types import TracebackType
 import numpy as np
 import pybullet as p
 
-from services.sim.bottle import BOTTLES, TABLE_Z_M
-from services.sim.robot_hand import OPEN_FLEX_RAD, Hand
-from services.sim.robot_models import PAD_FRICTION, BottleGeometry, hand_urdf_path
-from services.sim.robot_scene import build_scene, solve_flange_down
-from services.sim.robot_thread import CapThread
+from services.sim.bottle.demonstration import BOTTLES, TABLE_Z_M
+from services.sim.bottle.models import PAD_FRICTION, BottleGeometry, hand_urdf_path
+from services.sim.bottle.scene import build_scene, solve_flange_down
+from services.sim.bottle.thread import CapThread
+from services.sim.hand import OPEN_FLEX_RAD, Hand
 
 __all__ = [
     "ARM_BASE_M",

@@ -29,8 +29,8 @@ from scipy.spatial.transform import Rotation
 
 from learning.grasp import pose_to_q
 from learning.grasp_quality import epsilon_quality
-from services.sim.grasp_data import GenerationParams
-from services.sim.grasp_world import GraspWorld, GraspWorldConfig, ObjectSpec
+from services.sim.grasp.data import GenerationParams
+from services.sim.grasp.world import GraspWorld, GraspWorldConfig, ObjectSpec
 
 __all__ = ["GAP_RANGE_M", "Outcome", "Planner", "bench_plans", "draw_queries", "execute"]
 

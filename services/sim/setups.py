@@ -6,7 +6,8 @@ A bottle-cap setup (``b3c2``, thesis ch. 4) is watched by all four devices; a bo
 
 from __future__ import annotations
 
-from services.sim import bottle, boxes
+from services.sim.bottle import demonstration as bottle
+from services.sim.boxes import demonstration as boxes
 
 __all__ = ["World", "check_setup", "make_world", "world_devices"]
 

@@ -1,6 +1,6 @@
 """Building the bottle-opening scene in its own pybullet client, and IK for the flange.
 
-Kept apart from :mod:`services.sim.robot_world` (which runs the task) so each stays short.
+Kept apart from :mod:`services.sim.bottle.world` (which runs the task) so each stays short.
 World frame: m, z up, the table top at ``TABLE_Z_M``; the bottle stands at ``bottle_xy_m``.
 """
 
@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pybullet as p
 
-from services.sim.robot_models import (
+from services.sim.bottle.models import (
     FLANGE_OFFSET_M,
     PAD_FRICTION,
     BottleGeometry,

@@ -1,4 +1,4 @@
-"""``pbdlab train mosaic``: modules from demonstrations, thesis §4.3.3, end to end.
+"""``pbdlab train bottle``: modules from demonstrations, thesis §4.3.3, end to end.
 
 Cycles {s, τ, F} (first four of every trial) → z-scored per dimension over the dataset → DTW
 matrix (thesis definition, :mod:`learning.dtw`) → threshold = largest same-setup same-cycle
@@ -39,19 +39,19 @@ from learning.clustering import (
 from learning.dtw import distance_matrix, normalise
 from learning.mosaic import Module, MosaicController, fit_module
 from services.trainer.artifact import read_artifact, write_artifact
-from services.trainer.dataset import Cycle, Dataset, DatasetError, load_cycles
-from services.trainer.report import bic_png, heatmap_png, table_4_2
+from services.trainer.bottle_dataset import Cycle, Dataset, DatasetError, load_cycles
+from services.trainer.bottle_report import bic_png, heatmap_png, table_4_2
 
 __all__ = ["KIND", "VERSION", "MosaicModel", "TrainConfig", "TrainResult", "load_model",
            "train_mosaic"]
 
-KIND = "mosaic"
+KIND = "bottle"
 VERSION = 1
 
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """``pbdlab train mosaic`` options."""
+    """``pbdlab train bottle`` options."""
 
     n_cycles: int = 4
     margin: float = 0.10

@@ -7,7 +7,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from services.trainer.dataset import Cycle
+from services.trainer.bottle_dataset import Cycle
 
 __all__ = ["bic_png", "fig_4_10_order", "heatmap_png", "table_4_2"]
 

@@ -62,7 +62,7 @@ def _publisher(node: RobotNode) -> Callable[[float, Any, tuple[float, float], np
 
 
 def _write_rrd(path: Path, result: RunResult, title: str) -> None:
-    from dashboards.run import write_run_rrd
+    from dashboards.bottle import write_run_rrd
 
     notes = [f"cycle {c.index}: {c.ended}, turned {c.turned_rad:.2f} rad, peak torque "
              f"{c.peak_torque_nm:.2f} N·m, dominant {c.dominant}" for c in result.cycles]
@@ -94,8 +94,8 @@ def run_request(req: RunRequest, *,
     from recorder.capture import Capture, CaptureConfig
 
     _import_pybullet_quietly()
-    from services.sim.robot_world import BottleWorld, WorldConfig
-    from services.trainer.mosaic import load_model
+    from services.sim.bottle.world import BottleWorld, WorldConfig
+    from services.trainer.bottle import load_model
 
     model = load_model(req.model)
     ctl = model.fresh(single=req.single)

@@ -44,7 +44,8 @@ near the FK estimate (gap + 2 × ``NOMINAL_PRESS_M``). Without wrists, the palms
 forearms as the elbows lift, so a held box tilts about y (0.15–0.4 rad for the demonstrator's
 lifts; the thesis' iCub turned its boxes too, Figure 5-10).
 
-The demonstrator's own motions (:mod:`services.sim.boxes`) are executable: each lifts boxes over
+The demonstrator's own motions (:mod:`services.sim.boxes.demonstration`) are executable: each lifts
+boxes over
 a range 4.5–8 cm wide around its FK estimate. They need the upper-arm roll to reach 1.95 rad
 (hence its ±2.2 rad limits): clipped at 1.6 rad, the big box's lift would open the palms by
 6 cm and let the box go.
@@ -128,7 +129,7 @@ _ARM_SCALE = (UPPER_ARM_M + FOREARM_M) / (0.29 + 0.26)
 DEFAULT_BOX_X_M = round(_ARM_SCALE * _HUMAN_BOX_FORWARD_M, 3)  # 0.40 m
 DEFAULT_BOX_HEIGHT_M = round(SHOULDER_HEIGHT_M - 0.30, 3)  # 1.05 m
 
-_URDF = Path(__file__).resolve().parent / "urdf" / "two_arm_robot.urdf"
+_URDF = Path(__file__).resolve().parents[1] / "urdf" / "two_arm_robot.urdf"
 _MIRROR = np.array([1.0, -1.0, 1.0])
 _CONTACT_M = 0.001  # a manifold point closer than this is a contact
 _FACE_NORMAL = 0.7  # a robot–box contact whose box-frame normal has a component above this

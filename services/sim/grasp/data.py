@@ -30,8 +30,8 @@ from scipy.spatial.transform import Rotation
 
 from learning.grasp import quat_to_o6
 from learning.grasp_quality import epsilon_quality
-from services.sim.grasp_world import GraspWorld, GraspWorldConfig, ObjectSpec
-from services.sim.robot_models import hand_sha256
+from services.sim.bottle.models import hand_sha256
+from services.sim.grasp.world import GraspWorld, GraspWorldConfig, ObjectSpec
 
 __all__ = [
     "GenerationParams",

@@ -1,6 +1,6 @@
 """Training the mimesis model from recorded box demonstrations (thesis ch. 5), and loading it.
 
-``pbdlab train mimesis DIR --out MODEL`` reads every ``*.raw.mcap`` in DIR (a Kinect stream
+``pbdlab train boxes DIR --out MODEL`` reads every ``*.raw.mcap`` in DIR (a Kinect stream
 recorded by ``pbdlab collect boxes``), turns each skeleton into the 8 arm angles on a 30 Hz
 grid, filters each demonstration at 1, 5 and 10 Hz (§5.3), fits one left-to-right HMM per
 primitive on all its filtered demonstrations, and builds the proto-symbol space over the HMMs
@@ -28,13 +28,13 @@ from learning.kinect_motion import KinectMotionError, skeleton_to_angles, traini
 from learning.mimesis import LeftToRightHMM, ProtoSymbolSpace, select_n_states
 from recorder.errors import PbdlabError
 from recorder.reading import read_recording
-from services.sim.boxes import BOX_TASKS
+from services.sim.boxes.demonstration import BOX_TASKS
 from services.trainer.artifact import ArtifactError, file_sha256, read_artifact, write_artifact
 
 __all__ = ["MIMESIS_KIND", "MimesisModel", "Motion", "fit_hmm", "load_mimesis", "read_motion",
            "train_mimesis"]
 
-MIMESIS_KIND = "pbdlab.mimesis"
+MIMESIS_KIND = "boxes"
 MIMESIS_VERSION = 1
 RATE_HZ = 30.0
 CUTOFFS_HZ = (1.0, 5.0, 10.0)

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pybullet as p
 
-from services.sim.bottle import Bottle, friction_torque
+from services.sim.bottle.demonstration import Bottle, friction_torque
 
 __all__ = ["CapThread"]
 

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pybullet_data
 
-from services.sim.bottle import CAPS
+from services.sim.bottle.demonstration import CAPS
 
 __all__ = [
     "BottleGeometry",
@@ -41,7 +41,7 @@ HAND_JOINTS: tuple[str, ...] = (
     "finger3_mount", "finger3_flex", "finger3_distal", "finger3_tip",
 )
 
-_URDF_DIR = Path(__file__).resolve().parent / "urdf"
+_URDF_DIR = Path(__file__).resolve().parents[1] / "urdf"
 _KUKA_URDF = Path(pybullet_data.getDataPath()) / "kuka_iiwa" / "model.urdf"
 
 

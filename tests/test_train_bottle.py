@@ -1,4 +1,4 @@
-"""pbdlab train mosaic on demonstrations collected through the real rig: Table 4.2, the
+"""pbdlab train bottle on demonstrations collected through the real rig: Table 4.2, the
 report, the model folder, and the errors a user meets."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.trainer.mosaic import load_model
+from services.trainer.bottle import load_model
 from tests.conftest import TrainedMosaic, run_cli
 
 PHASE_II = (2, 3, 4)
@@ -73,7 +73,7 @@ def test_manifest_names_every_recording_with_its_sha256(trained_mosaic: TrainedM
     import hashlib
 
     manifest = json.loads((trained_mosaic.model / "manifest.json").read_text())
-    assert manifest["kind"] == "mosaic" and manifest["version"] == 1
+    assert manifest["kind"] == "bottle" and manifest["version"] == 1
     assert len(manifest["trained_on"]) == 21
     first = manifest["trained_on"][0]
     data = (trained_mosaic.aligned / first["file"]).read_bytes()
@@ -81,7 +81,7 @@ def test_manifest_names_every_recording_with_its_sha256(trained_mosaic: TrainedM
 
 
 def _train(dataset: Path, out: Path) -> tuple[int, str]:
-    res = run_cli("train", "mosaic", str(dataset), "--out", str(out), timeout=300)
+    res = run_cli("train", "bottle", str(dataset), "--out", str(out), timeout=300)
     return res.returncode, res.stderr.strip().splitlines()[-1] if res.stderr.strip() else ""
 
 
@@ -127,7 +127,7 @@ def test_a_short_dropout_at_a_cycle_edge_is_trimmed_and_an_inner_one_bridged(
     from recorder.align import align
     from recorder.aligned_io import write_aligned
     from recorder.reading import read_recording
-    from services.trainer.dataset import load_cycles
+    from services.trainer.bottle_dataset import load_cycles
 
     shutil.copy(trained_mosaic.aligned / "b1c3_t1.aligned.mcap", tmp_path)
     rec = read_recording(trained_mosaic.raw / "b2c3_t1.raw.mcap")

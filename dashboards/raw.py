@@ -1,0 +1,161 @@
+"""Rerun layout and logging for a raw bottle-cap recording.
+
+Entities: ``/ft/{force,torque}_{x,y,z}`` (N, N·m), ``/tactile/sum`` (N),
+``/tactile/pressure_kpa`` (kPa, one series per patch), ``/mocap/<body>`` (poses in the mocap
+world, m), ``/kinect/skeleton`` (joint points in the camera frame, m), ``/session`` (events).
+Everything is on one timeline, ``receive_time``: host receive time since the first message.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+if TYPE_CHECKING:
+    from recorder.reading import Events, Poses, RecordingArrays, Skeleton, Tactile, Wrench
+
+RECEIVE_TIME = "receive_time"
+TORQUE_Z = "/ft/torque_z"
+FORCE_Z = "/ft/force_z"
+TACTILE_SUM = "/tactile/sum"
+TACTILE_PATCHES = "/tactile/pressure_kpa"
+SKELETON = "/kinect/skeleton"
+
+AXIS_LENGTH_M = 0.03
+CAP_HALF_SIZE_M = (0.016, 0.016, 0.008)
+HAND_RADIUS_M = 0.012
+JOINT_RADIUS_M = 0.02
+
+_CAP_RGB = (200, 60, 60)
+_TRACKED_RGB = (80, 200, 120)
+_INFERRED_RGB = (230, 170, 60)
+
+
+def blueprint() -> rrb.Blueprint:
+    """Torque, force and tactile plots on the left; cap, hand and skeleton on the right."""
+    plots = rrb.Vertical(
+        rrb.TimeSeriesView(name="Torque about the bottle axis (N·m)", contents=[TORQUE_Z]),
+        rrb.TimeSeriesView(name="Push and grip force (N)", contents=[FORCE_Z, TACTILE_SUM]),
+        rrb.Tabs(
+            rrb.TimeSeriesView(name="Tactile sum (N)", contents=[TACTILE_SUM]),
+            rrb.TimeSeriesView(name="Tactile patches (kPa)", contents=[TACTILE_PATCHES]),
+        ),
+    )
+    scenes = rrb.Vertical(
+        rrb.Tabs(
+            rrb.Spatial3DView(name="Cap and hand (mocap)", origin="/mocap"),
+            rrb.Spatial3DView(name="Skeleton (Kinect)", origin="/kinect"),
+        ),
+        rrb.TextLogView(name="Session", origin="/session"),
+        row_shares=[4, 1],
+    )
+    return rrb.Blueprint(
+        rrb.Horizontal(plots, scenes, column_shares=[3, 2]),
+        rrb.TimePanel(timeline=RECEIVE_TIME),
+    )
+
+
+def log_recording(
+    rec: rr.RecordingStream, data: RecordingArrays, *, strict: bool | None = None
+) -> None:
+    """Log decoded arrays into ``rec`` column by column (one ``send_columns`` per series).
+
+    ``strict`` as in Rerun: True raises on data it cannot log; None or False warns and goes on.
+    """
+    out = _Logger(rec, data.start_ns, strict)
+    session = data.metadata.get("session", {})
+    rec.send_recording_name(session.get("session_id") or data.path.stem)
+    rec.send_recording_start_time_nanos(data.start_ns)
+    for name, values in sorted(data.metadata.items()):
+        if values:
+            rec.send_property(name, rr.AnyValues(**values))  # type: ignore[arg-type]
+    if data.wrench is not None:
+        _log_wrench(out, data.wrench)
+    if data.tactile is not None:
+        _log_tactile(out, data.tactile)
+    out.static("/mocap", rr.TransformAxes3D(AXIS_LENGTH_M * 3))
+    for body, poses in sorted(data.poses.items()):
+        _log_poses(out, body, poses)
+    if data.skeleton is not None:
+        _log_skeleton(out, data.skeleton)
+    if data.events is not None:
+        _log_events(out, data.events)
+
+
+@dataclass(frozen=True)
+class _Logger:
+    """One recording stream, its timeline zero (unix ns) and its strictness."""
+
+    rec: rr.RecordingStream
+    start_ns: int
+    strict: bool | None
+
+    def static(self, path: str, *archetypes: rr.AsComponents) -> None:
+        self.rec.log(path, *archetypes, static=True, strict=self.strict)
+
+    def columns(self, path: str, receive_ns: np.ndarray, columns: rr.ComponentColumnList) -> None:
+        since_start = (receive_ns - self.start_ns).astype("timedelta64[ns]")
+        index = [rr.TimeColumn(RECEIVE_TIME, duration=since_start)]
+        self.rec.send_columns(path, index, columns, strict=self.strict)
+
+
+def _log_wrench(out: _Logger, w: Wrench) -> None:
+    for quantity, values, unit in (("force", w.force_n, "N"), ("torque", w.torque_nm, "N·m")):
+        for axis, column in zip("xyz", values.T, strict=True):
+            path = f"/ft/{quantity}_{axis}"
+            out.static(path, rr.SeriesLines(names=f"{quantity}_{axis} ({unit})"))
+            out.columns(path, w.receive_ns, rr.Scalars.columns(scalars=column))
+
+
+def _log_tactile(out: _Logger, t: Tactile) -> None:
+    n_frames, n_patches = t.pressure_kpa.shape
+    total = t.total_force_n()
+    if total is not None:
+        out.static(TACTILE_SUM, rr.SeriesLines(names="tactile Σ p·A (N)"))
+        out.columns(TACTILE_SUM, t.receive_ns, rr.Scalars.columns(scalars=total))
+    if n_patches:
+        out.static(TACTILE_PATCHES, rr.SeriesLines(names=list(t.patch_names)))
+        columns = rr.Scalars.columns(scalars=t.pressure_kpa.astype(np.float64).ravel())
+        lengths = np.full(n_frames, n_patches)
+        out.columns(TACTILE_PATCHES, t.receive_ns, columns.partition(lengths=lengths))
+
+
+def _log_poses(out: _Logger, body: str, p: Poses) -> None:
+    path = f"/mocap/{body}"
+    marker: rr.Boxes3D | rr.Points3D
+    if body == "cap":
+        marker = rr.Boxes3D(half_sizes=[CAP_HALF_SIZE_M], colors=[_CAP_RGB], labels=[body])
+    else:
+        marker = rr.Points3D([[0.0, 0.0, 0.0]], radii=HAND_RADIUS_M, labels=[body])
+    out.static(path, marker, rr.TransformAxes3D(AXIS_LENGTH_M))
+    columns = rr.Transform3D.columns(translation=p.translation_m, quaternion=p.rotation_xyzw)
+    out.columns(path, p.receive_ns, columns)
+
+
+def _log_skeleton(out: _Logger, s: Skeleton) -> None:
+    path = SKELETON
+    # Joint names live in one annotation context; each point carries only its joint index.
+    names = list(enumerate(s.joint_names))
+    joints = rr.ClassDescription(info=(0, "joint"), keypoint_annotations=names)
+    out.static(path, rr.AnnotationContext([joints]))
+    seen = (s.state > 0) & np.isfinite(s.position_m).all(axis=2)
+    frame, joint = np.nonzero(seen)
+    tracked = s.state[frame, joint] == 2
+    colors = np.where(tracked[:, None], _TRACKED_RGB, _INFERRED_RGB).astype(np.uint8)
+    columns = rr.Points3D.columns(
+        positions=s.position_m[frame, joint],
+        colors=colors,
+        radii=np.full(len(frame), JOINT_RADIUS_M, dtype=np.float32),
+        class_ids=np.zeros(len(frame), dtype=np.uint16),
+        keypoint_ids=joint.astype(np.uint16),
+    )
+    out.columns(path, s.receive_ns, columns.partition(lengths=seen.sum(axis=1)))
+
+
+def _log_events(out: _Logger, e: Events) -> None:
+    columns = rr.TextLog.columns(text=list(e.text), level=["INFO"] * len(e.text))
+    out.columns("/session", e.receive_ns, columns)
