@@ -25,7 +25,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from recorder.errors import PbdlabError
+from learning.errors import PbdlabError
 
 __all__ = [
     "ANGLE_NAMES",

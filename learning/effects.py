@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from recorder.errors import PbdlabError
+from learning.errors import PbdlabError
 
 __all__ = ["EffectTable", "EffectsError", "ExtrapolationWarning", "LinearEffect",
            "parse_effects_csv"]

@@ -21,7 +21,7 @@ import numpy as np
 from scipy.signal import butter, sosfiltfilt
 
 from learning.arm_angles import ANGLE_NAMES, angles_from_skeleton
-from recorder.errors import PbdlabError
+from learning.errors import PbdlabError
 
 __all__ = [
     "ANGLE_JOINTS",

@@ -40,7 +40,7 @@ from sklearn.manifold import smacof
 from sklearn.model_selection import KFold
 from threadpoolctl import threadpool_limits
 
-from recorder.errors import PbdlabError
+from learning.errors import PbdlabError
 
 __all__ = [
     "LeftToRightHMM",

@@ -24,7 +24,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
 
-from recorder.errors import PbdlabError
+from learning.errors import PbdlabError
 
 __all__ = [
     "DEFAULT_STEP",

@@ -37,8 +37,8 @@ from typing import Any
 
 import numpy as np
 
+from learning.errors import PbdlabError
 from recorder import registration
-from recorder.errors import PbdlabError
 from recorder.reading import RecordingArrays
 from recorder.resample import (
     RATE_HZ,

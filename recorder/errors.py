@@ -1,10 +1,10 @@
-"""The recorder's errors: one root, a few specific ones."""
+"""The recorder's errors, under pbdlab's one root (:class:`learning.errors.PbdlabError`)."""
 
 from __future__ import annotations
 
+from learning.errors import PbdlabError
 
-class PbdlabError(Exception):
-    """Root of every error pbdlab raises on purpose; the CLI prints it as one line."""
+__all__ = ["NotARecordingError", "RecordingError"]
 
 
 class RecordingError(PbdlabError):

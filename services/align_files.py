@@ -17,9 +17,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from learning.errors import PbdlabError
 from recorder.align import AlignParams, align
 from recorder.aligned_io import write_aligned
-from recorder.errors import PbdlabError
 from recorder.reading import read_recording
 
 INDEX_NAME = "index.json"

@@ -9,7 +9,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from recorder.errors import PbdlabError
+from learning.errors import PbdlabError
 
 
 def _speed(text: str) -> float:

@@ -15,7 +15,7 @@ from typing import Any
 from mcap.reader import make_reader
 from tqdm import tqdm
 
-from recorder.errors import PbdlabError
+from learning.errors import PbdlabError
 from services.sim.bottle.demonstration import TRAINING_SETUPS
 from services.sim.setups import check_setup, make_world
 from services.transport import free_loopback_endpoint

@@ -8,8 +8,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from learning.errors import PbdlabError
 from recorder.capture import Capture, CaptureConfig, CaptureStatus
-from recorder.errors import PbdlabError
 from services.controller.bottle import CycleResult
 from services.transport import DEFAULT_HUB, TransportConfig, open_session
 

@@ -10,7 +10,7 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-from recorder.errors import PbdlabError
+from learning.errors import PbdlabError
 
 EFFECT_FILES = {"size": "size.csv", "height": "height.csv"}
 

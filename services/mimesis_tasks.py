@@ -20,8 +20,8 @@ import numpy as np
 
 from learning.arm_angles import ANGLE_NAMES
 from learning.effects import EffectTable, LinearEffect, parse_effects_csv
+from learning.errors import PbdlabError
 from learning.mimesis import LeftToRightHMM, MimesisExtrapolationWarning, generate, mix
-from recorder.errors import PbdlabError
 from services.trainer.boxes import MimesisModel, fit_hmm, read_motion
 
 __all__ = ["EFFECT_COEFFICIENTS", "Generated", "effect_kind", "generate_motion", "measure_effects",

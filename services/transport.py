@@ -16,7 +16,7 @@ from pathlib import Path
 
 import zenoh
 
-from recorder.errors import PbdlabError
+from learning.errors import PbdlabError
 
 DEFAULT_HUB = "tcp/127.0.0.1:7447"
 EPHEMERAL_LOOPBACK = "tcp/127.0.0.1:0"

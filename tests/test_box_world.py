@@ -11,7 +11,7 @@ import pytest
 from scipy.optimize import least_squares
 
 from learning.arm_angles import ANGLE_NAMES, points_from_angles
-from recorder.errors import PbdlabError
+from learning.errors import PbdlabError
 from services.sim.boxes.demonstration import BOX_SETUPS, make_box_demonstration
 from services.sim.boxes.world import (
     FOREARM_M,

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from learning.arm_angles import points_from_angles
+from learning.errors import PbdlabError
 from learning.kinect_motion import (
     TRACKED,
     KinectMotionError,
@@ -18,7 +19,6 @@ from learning.kinect_motion import (
     skeleton_to_angles,
     training_motions,
 )
-from recorder.errors import PbdlabError
 from services.sim.bottle.demonstration import JOINT_NAMES
 from services.sim.boxes.demonstration import BOX_SETUPS, BoxDemonstration, make_box_demonstration
 from services.sim.devices import DEVICE_SPECS, DeviceSamples, TrackingState, sample_device

@@ -9,6 +9,7 @@ import pytest
 from scipy.integrate import quad
 from scipy.stats import norm
 
+from learning.errors import PbdlabError
 from learning.mimesis import (
     LeftToRightHMM,
     MimesisError,
@@ -24,7 +25,6 @@ from learning.mimesis import (
     mix,
     select_n_states,
 )
-from recorder.errors import PbdlabError
 
 N_STATES, N_FEATURES = 5, 4
 LABELS = ("small", "big", "low", "high")

@@ -6,6 +6,7 @@ import math
 
 import pytest
 
+from learning.errors import PbdlabError
 from learning.motion_words import (
     DEFAULT_STEP,
     GRAMMAR,
@@ -14,7 +15,6 @@ from learning.motion_words import (
     apply,
     parse,
 )
-from recorder.errors import PbdlabError
 
 
 def test_thesis_sentence_means_higher_by_the_default_step():

@@ -8,7 +8,7 @@ from typing import Any, cast
 import numpy as np
 import pytest
 
-from recorder.errors import PbdlabError
+from learning.errors import PbdlabError
 from services.sim.bottle.demonstration import JOINT_NAMES, SETUPS
 from services.sim.boxes.demonstration import (
     BOX_SETUPS,

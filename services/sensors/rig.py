@@ -21,8 +21,8 @@ import zenoh
 from google.protobuf.message import DecodeError
 
 import schemas
+from learning.errors import PbdlabError
 from recorder.capture import received_counts
-from recorder.errors import PbdlabError
 from services.sensors.messages import STREAMS, PreparedStream, prepare
 from services.sensors.player import declare_publisher, play, wait_matching
 from services.sim import devices

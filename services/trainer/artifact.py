@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from recorder.errors import PbdlabError
+from learning.errors import PbdlabError
 
 __all__ = ["Artifact", "ArtifactError", "array_sha256", "file_sha256", "read_artifact",
            "write_artifact"]

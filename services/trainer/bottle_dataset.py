@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from recorder.errors import PbdlabError
+from learning.errors import PbdlabError
 from services.trainer.artifact import file_sha256
 
 __all__ = ["Cycle", "DatasetError", "Dataset", "load_cycles"]

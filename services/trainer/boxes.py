@@ -24,9 +24,9 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from learning.arm_angles import ANGLE_NAMES
+from learning.errors import PbdlabError
 from learning.kinect_motion import KinectMotionError, skeleton_to_angles, training_motions
 from learning.mimesis import LeftToRightHMM, ProtoSymbolSpace, select_n_states
-from recorder.errors import PbdlabError
 from recorder.reading import read_recording
 from services.sim.boxes.demonstration import BOX_TASKS
 from services.trainer.artifact import ArtifactError, file_sha256, read_artifact, write_artifact

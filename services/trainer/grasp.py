@@ -18,8 +18,8 @@ from typing import Any
 
 import numpy as np
 
+from learning.errors import PbdlabError
 from learning.grasp import GraspModel, GraspPlan
-from recorder.errors import PbdlabError
 from services.sim.bottle.models import hand_sha256  # imports no pybullet (which prints)
 from services.trainer.artifact import ArtifactError, file_sha256, read_artifact, write_artifact
 

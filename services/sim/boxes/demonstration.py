@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 
 from learning.arm_angles import ANGLE_NAMES, angles_from_points, points_from_angles
-from recorder.errors import PbdlabError
+from learning.errors import PbdlabError
 from services.sim.bottle.demonstration import JOINT_NAMES, as_times
 
 __all__ = [

@@ -69,7 +69,7 @@ import numpy as np
 import pybullet as p
 
 from learning.arm_angles import ANGLE_NAMES, points_from_angles
-from recorder.errors import PbdlabError
+from learning.errors import PbdlabError
 
 __all__ = [
     "DEFAULT_BOX_HEIGHT_M",
