@@ -141,7 +141,8 @@ def measure_effects(model: MimesisModel, pair: tuple[str, str], kind: str, *, se
     """Tables 5.1 / 5.3: for each coefficient of ``EFFECT_COEFFICIENTS`` the motion mixing
     pair[0] (c) and pair[1] (1 − c) is generated and executed against boxes of nearby sizes
     (or heights) until the range it lifts is found; the effect is its centre, cm."""
-    from services.sim.boxes.world import find_lifted_height, find_lifted_size, grasp_estimate
+    from learning.arm_kinematics import grasp_estimate
+    from services.app.box_effects import find_lifted_height, find_lifted_size
 
     tick = progress or (lambda _s: None)
     for name in pair:
@@ -194,7 +195,8 @@ def lift_box(model: MimesisModel, table: EffectTable, kind: str, value_m: float,
              rrd: Path | None = None) -> dict[str, Any]:
     """Tables 5.2 / 5.4: the mixture for a box of length (or centre height) ``value_m``
     from the effects table, its generated motion, executed against that box."""
-    from services.sim.boxes.world import BoxWorld, BoxWorldConfig, grasp_estimate
+    from learning.arm_kinematics import grasp_estimate
+    from services.sim.boxes.world import BoxWorld, BoxWorldConfig
 
     coeffs_pair, reg = infer(table, 100.0 * value_m, allow_extrapolation=allow_extrapolation)
     coeffs = dict.fromkeys(model.primitives, 0.0)

@@ -11,9 +11,7 @@ import pytest
 from scipy.optimize import least_squares
 
 from learning.arm_angles import ANGLE_NAMES, points_from_angles
-from learning.errors import PbdlabError
-from services.sim.boxes.demonstration import BOX_SETUPS, make_box_demonstration
-from services.sim.boxes.world import (
+from learning.arm_kinematics import (
     FOREARM_M,
     JOINT_LIMITS_RAD,
     PALM_FACE_M,
@@ -21,15 +19,18 @@ from services.sim.boxes.world import (
     SHOULDER_HALF_WIDTH_M,
     SHOULDER_HEIGHT_M,
     UPPER_ARM_M,
+    grasp_estimate,
+    palm_normals,
+    palm_positions,
+)
+from learning.errors import PbdlabError
+from services.app.box_effects import find_lifted_height, find_lifted_size
+from services.sim.boxes.demonstration import BOX_SETUPS, make_box_demonstration
+from services.sim.boxes.world import (
     BoxRun,
     BoxWorld,
     BoxWorldConfig,
     BoxWorldError,
-    find_lifted_height,
-    find_lifted_size,
-    grasp_estimate,
-    palm_normals,
-    palm_positions,
     robot_urdf_path,
 )
 
