@@ -20,8 +20,9 @@ import json
 import sys
 from typing import Any
 
+from learning.compound_grasp import CompoundGraspModel
 from learning.grasp import GraspModel
-from learning.superquadric import CompoundGraspModel, parse_compound
+from learning.superquadric import parse_compound
 from services.sim.grasp.catalogue import COMPOUNDS, PRIMITIVES, compound_path
 from services.sim.grasp.data import generate
 from services.sim.grasp.execute import bench_plans

@@ -42,8 +42,10 @@ from typing import Any
 
 import numpy as np
 
-from learning.grasp import GraspModel, pose_to_q, quat_to_matrix, quat_to_o6
-from learning.superquadric import CompoundGraspModel, Primitive
+from learning.compound_grasp import CompoundGraspModel
+from learning.grasp import GraspModel, pose_to_q
+from learning.rotations import quat_to_matrix, quat_to_o6
+from learning.superquadric import Primitive
 
 TARGET_FAMILIAR_US = 200.0
 TARGET_NOVEL_US = 500.0

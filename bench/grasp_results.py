@@ -30,8 +30,9 @@ import time
 from pathlib import Path
 from typing import Any
 
+from learning.compound_grasp import CompoundGraspModel
 from learning.grasp import GraspModel
-from learning.superquadric import CompoundGraspModel, parse_compound
+from learning.superquadric import parse_compound
 from services.sim.grasp.catalogue import FAMILIAR, PRIMITIVES, compound_path
 from services.sim.grasp.data import GraspDataset, generate
 from services.sim.grasp.execute import bench_plans

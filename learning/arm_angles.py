@@ -26,6 +26,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from learning.errors import PbdlabError
+from learning.rotations import rot_x, rot_y, rot_z, unit
 
 __all__ = [
     "ANGLE_NAMES",
@@ -49,11 +50,6 @@ class ArmAnglesError(PbdlabError, ValueError):
     """Skeleton positions that cannot be turned into arm angles."""
 
 
-def _unit(v: np.ndarray) -> np.ndarray:
-    n = np.linalg.norm(v, axis=-1, keepdims=True)
-    return v / np.where(n > 0.0, n, 1.0)
-
-
 def body_frames(shoulder_l: np.ndarray, shoulder_r: np.ndarray, neck: np.ndarray,
                 torso: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Body frames from joint positions (n, 3) in any frame, m.
@@ -61,16 +57,16 @@ def body_frames(shoulder_l: np.ndarray, shoulder_r: np.ndarray, neck: np.ndarray
     Returns origins (n, 3) and rotations (n, 3, 3) whose columns are B's x (forward), y (left)
     and z (up) axes in the input frame.
     """
-    y = _unit(shoulder_l - shoulder_r)
+    y = unit(shoulder_l - shoulder_r)
     up = neck - torso
-    z = _unit(up - np.sum(up * y, axis=-1, keepdims=True) * y)
+    z = unit(up - np.sum(up * y, axis=-1, keepdims=True) * y)
     x = np.cross(y, z)
     return 0.5 * (shoulder_l + shoulder_r), np.stack([x, y, z], axis=-1)
 
 
 def _arm(upper: np.ndarray, fore: np.ndarray) -> np.ndarray:
     """Angles (n, 4) of one left-handed arm from upper-arm and forearm vectors (n, 3) in B."""
-    u, f = _unit(upper), _unit(fore)
+    u, f = unit(upper), unit(fore)
     a = np.arctan2(u[:, 1], u[:, 0])
     b = np.arcsin(np.clip(-u[:, 2], -1.0, 1.0))
     cos_e = np.clip(np.sum(u * f, axis=1), -1.0, 1.0)
@@ -135,24 +131,6 @@ def angles_from_skeleton(positions: np.ndarray, joint_names: Sequence[str]) -> n
     return out
 
 
-def _rz(a: np.ndarray) -> np.ndarray:
-    c, s, z, o = np.cos(a), np.sin(a), np.zeros_like(a), np.ones_like(a)
-    return np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1),
-                     np.stack([z, z, o], -1)], -2)
-
-
-def _ry(a: np.ndarray) -> np.ndarray:
-    c, s, z, o = np.cos(a), np.sin(a), np.zeros_like(a), np.ones_like(a)
-    return np.stack([np.stack([c, z, s], -1), np.stack([z, o, z], -1),
-                     np.stack([-s, z, c], -1)], -2)
-
-
-def _rx(a: np.ndarray) -> np.ndarray:
-    c, s, z, o = np.cos(a), np.sin(a), np.zeros_like(a), np.ones_like(a)
-    return np.stack([np.stack([o, z, z], -1), np.stack([z, c, -s], -1),
-                     np.stack([z, s, c], -1)], -2)
-
-
 def points_from_angles(angles: np.ndarray, *, shoulder_half_width_m: float,
                        upper_arm_m: float, forearm_m: float) -> dict[str, np.ndarray]:
     """Forward kinematics: elbow and wrist positions (n, 3) in B, m, from angles (n, 8).
@@ -167,8 +145,8 @@ def points_from_angles(angles: np.ndarray, *, shoulder_half_width_m: float,
     out: dict[str, np.ndarray] = {}
     for side, k, sign in (("left", 0, 1.0), ("right", 4, -1.0)):
         a, b, c, e = (q[:, k + i] for i in range(4))
-        r_upper = _rz(a) @ _ry(b)
-        r_fore = r_upper @ _rx(c) @ _ry(-e)
+        r_upper = rot_z(a) @ rot_y(b)
+        r_fore = r_upper @ rot_x(c) @ rot_y(-e)
         shoulder = np.tile([0.0, sign * shoulder_half_width_m, 0.0], (len(q), 1))
         elbow = shoulder + upper_arm_m * (r_upper @ x) * np.array([1.0, sign, 1.0])
         wrist = elbow + forearm_m * (r_fore @ x) * np.array([1.0, sign, 1.0])

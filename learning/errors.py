@@ -1,4 +1,4 @@
-"""pbdlab's error root and the errors of bad parameters.
+"""pbdlab's error root, the errors of bad parameters and of unfitted models.
 
 Every error pbdlab raises on purpose derives from :class:`PbdlabError`, so an edge (the CLI,
 the HTTP service) turns any of them into one line without a traceback. The root lives in
@@ -8,7 +8,9 @@ it without ``learning/`` importing anything outside itself.
 
 from __future__ import annotations
 
-__all__ = ["ParameterError", "PbdlabError"]
+from sklearn.exceptions import NotFittedError as _SklearnNotFittedError
+
+__all__ = ["NotFittedError", "ParameterError", "PbdlabError"]
 
 
 class PbdlabError(Exception):
@@ -20,4 +22,11 @@ class ParameterError(PbdlabError, ValueError):
 
     The message names the parameter (the estimator's or the request's field, never a command
     line flag) and the value found.
+    """
+
+
+class NotFittedError(PbdlabError, _SklearnNotFittedError):
+    """An estimator was used before ``fit`` or ``from_arrays``; the message names its class.
+
+    It is also scikit-learn's ``NotFittedError``, so code that catches that one catches ours.
     """

@@ -25,15 +25,24 @@ Example
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from numbers import Real
 from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
-from sklearn.exceptions import NotFittedError
 
-from learning.gmm import DEFAULT_CANDIDATES, GMM, Selection, check_rows, select_n_components
+from learning.base import (
+    Constraint,
+    Estimator,
+    Integral,
+    Interval,
+    Real,
+    check_rows,
+    require_arrays,
+)
+from learning.errors import ParameterError
+from learning.gmm import GMM
+from learning.model_selection import DEFAULT_CANDIDATES, Selection, select_n_components
 
 __all__ = [
     "FORWARD_COLUMNS",
@@ -56,7 +65,7 @@ _FORWARD_INPUTS = (1, 2, 3)  # Eq. 4.3: ŝ_t = E(s_t | s_{t−1}, a_{t−1})
 def _check_cycle(cycle: Any, name: str) -> np.ndarray:
     c = check_rows(cycle, 3, name)
     if len(c) < 3:
-        raise ValueError(f"{name}: a cycle needs at least 3 samples, found {len(c)}")
+        raise ParameterError(f"{name}: a cycle needs at least 3 samples, found {len(c)}")
     return c
 
 
@@ -101,14 +110,13 @@ class Module:
         return out
 
     @classmethod
-    def from_arrays(cls, arrays: dict[str, np.ndarray], prefix: str = "") -> Module:
+    def from_arrays(cls, arrays: Mapping[str, np.ndarray], prefix: str = "") -> Module:
         """The module :meth:`to_arrays` saved under ``prefix``."""
         def part(sub: str) -> dict[str, np.ndarray]:
             p = f"{prefix}{sub}"
             return {k[len(p):]: v for k, v in arrays.items() if k.startswith(p)}
 
-        if f"{prefix}name" not in arrays:
-            raise ValueError(f"module arrays: missing {prefix}name")
+        require_arrays(arrays, (f"{prefix}name",), "module")
         fs, inv_s = part("forward_selection."), part("inverse_selection.")
         return cls(
             name=str(arrays[f"{prefix}name"]),
@@ -136,11 +144,10 @@ def fit_module(
     With ``n_components`` None each model's size is chosen by :func:`select_n_components`
     (BIC over ``candidates`` on at most ``max_scan_rows`` strided rows, cross-validated with
     whole cycles as folds); an int or a (forward, inverse) pair skips the scan. The final
-    fits use every row. Measured on two shared cores: the thesis' three clusters (466, 3779
-    and 8970 rows) take about 4, 10 and 11 s with scans (``python -m bench.controller_step``).
+    fits use every row (timings in docs/learning.md).
     """
     if isinstance(cycles, np.ndarray) or len(cycles) == 0:
-        raise ValueError("cycles: expected a non-empty sequence of (n, 3) arrays")
+        raise ParameterError("cycles: expected a non-empty sequence of (n, 3) arrays")
     checked = [_check_cycle(c, f"cycles[{i}]") for i, c in enumerate(cycles)]
     fwd = [forward_rows(c) for c in checked]
     inv = [inverse_rows(c) for c in checked]
@@ -226,7 +233,7 @@ def _linear_columns(gmm: GMM, dims: Sequence[int], a: np.ndarray, b: np.ndarray)
     return w.reshape(k * len(outs), 36).T
 
 
-class MosaicController:
+class MosaicController(Estimator):
     """MOSAIC controller (Eqs. 4.4–4.5) over fitted :class:`Module` s.
 
     Parameters
@@ -241,10 +248,8 @@ class MosaicController:
     outside_margin_nats : float
         A step is outside when every module's forward log-likelihood is below its floor minus
         this margin (nats): ln p(η_t | Ω_F^k) < Q_q(training_k) − margin for every k, i.e.
-        Eq. 4.4's denominator is below e^−margin times what training rows give. The default
-        100 is set from simulated cycles (reg_covar 1e-4): new trials of trained setups fall
-        at most ~20 nats below the 0.1 % quantile, untrained bottles of the same task
-        (b5c5, b6c3) at most ~80, a tenfold torque reaches −10³ within 0.1 s.
+        Eq. 4.4's denominator is below e^−margin times what training rows give (how the
+        default 100 was set: docs/learning.md).
 
     outside_patience : int
         Consecutive steps that must all be outside before the controller stops (a sensor
@@ -260,11 +265,14 @@ class MosaicController:
         Low-pass gain per step, 1 − exp(−2π f_c / rate); 1 without a filter.
     """
 
-    _parameter_constraints: ClassVar[dict[str, tuple[type, ...]]] = {
-        "rate_hz": (Real,),
-        "outside_quantile": (Real,),
-        "outside_margin_nats": (Real,),
+    _parameter_constraints: ClassVar[dict[str, list[Constraint]]] = {
+        "rf_cutoff_hz": [Interval(Real, 0, None, closed="neither"), None],
+        "rate_hz": [Interval(Real, 0, None, closed="neither")],
+        "outside_quantile": [Interval(Real, 0, 1, closed="both")],
+        "outside_margin_nats": [Interval(Real, None, None, closed="neither")],
+        "outside_patience": [Interval(Integral, 1, None)],
     }
+    _fitted_attribute: ClassVar[str] = "modules_"
 
     def __init__(
         self,
@@ -281,44 +289,26 @@ class MosaicController:
         self.outside_margin_nats = outside_margin_nats
         self.outside_patience = outside_patience
 
-    def _validate_params(self) -> None:
-        for name, types in self._parameter_constraints.items():
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, types) \
-                    or not math.isfinite(getattr(self, name)):
-                raise ValueError(f"{name} must be a finite number, found {value!r}")
-        if self.rate_hz <= 0:
-            raise ValueError(f"rate_hz must be > 0, found {self.rate_hz!r}")
-        if isinstance(self.outside_patience, bool) or not isinstance(self.outside_patience, int) \
-                or self.outside_patience < 1:
-            raise ValueError(f"outside_patience must be an int ≥ 1, found "
-                             f"{self.outside_patience!r}")
-        if not 0.0 <= self.outside_quantile <= 1.0:
-            raise ValueError(f"outside_quantile must be in [0, 1], found {self.outside_quantile!r}")
-        fc = self.rf_cutoff_hz
-        if fc is not None and (isinstance(fc, bool) or not isinstance(fc, Real) or not fc > 0):
-            raise ValueError(f"rf_cutoff_hz must be None or > 0, found {fc!r}")
-
     def fit(self, modules: Sequence[Module]) -> MosaicController:
         """Stack the modules' components; returns ``self`` (the state is reset)."""
         self._validate_params()
         modules = list(modules)
         if not modules:
-            raise ValueError("modules: expected at least one Module")
+            raise ParameterError("modules: expected at least one Module")
         for i, m in enumerate(modules):
             f, inv = m.forward, m.inverse
-            f._check_fitted()
-            inv._check_fitted()
+            f.check_is_fitted()
+            inv.check_is_fitted()
             if f.n_features_in_ != 4 or inv.n_features_in_ != 6:
-                raise ValueError(f"modules[{i}] ({m.name}): expected a 4-D forward and a 6-D "
-                                 f"inverse model, found {f.n_features_in_}-D and "
-                                 f"{inv.n_features_in_}-D")
+                raise ParameterError(f"modules[{i}] ({m.name}): expected a 4-D forward and a 6-D "
+                                     f"inverse model, found {f.n_features_in_}-D and "
+                                     f"{inv.n_features_in_}-D")
             if tuple(inv.in_dims_.tolist()) != INVERSE_INPUTS:
-                raise ValueError(f"modules[{i}] ({m.name}): the inverse model must condition on "
-                                 f"dims {INVERSE_INPUTS}, found {inv.in_dims_.tolist()}")
+                raise ParameterError(f"modules[{i}] ({m.name}): the inverse model must condition "
+                                     f"on dims {INVERSE_INPUTS}, found {inv.in_dims_.tolist()}")
             if len(m.forward_train_ll) == 0:
-                raise ValueError(f"modules[{i}] ({m.name}): no forward_train_ll to set the "
-                                 "outside floor; build modules with fit_module()")
+                raise ParameterError(f"modules[{i}] ({m.name}): no forward_train_ll to set the "
+                                     "outside floor; build modules with fit_module()")
         self.modules_ = modules
         self.names_ = tuple(m.name for m in modules)
         self.floors_ = np.array([np.quantile(m.forward_train_ll, self.outside_quantile)
@@ -373,14 +363,9 @@ class MosaicController:
         self._seg = np.concatenate([sf, si + n_mod]).astype(np.intp)
         self._seg_i = si.astype(np.intp)
 
-    def _check_fitted(self) -> None:
-        if not hasattr(self, "modules_"):
-            raise NotFittedError("this MosaicController is not fitted yet; call fit(modules) or "
-                                 "from_arrays() first")
-
     def reset(self) -> None:
         """Forget the filtered responsibilities and a stop; call at the start of each turn."""
-        self._check_fitted()
+        self.check_is_fitted()
         self._lam: np.ndarray | None = None
         self._stopped = False
         self._below = 0
@@ -388,7 +373,7 @@ class MosaicController:
     @property
     def stopped(self) -> bool:
         """Whether a step since :meth:`reset` was outside what was learnt."""
-        self._check_fitted()
+        self.check_is_fitted()
         return self._stopped
 
     def step(self, s_t: float, s_prev: float, a_prev: Any, s_target: float) -> Step:
@@ -397,15 +382,16 @@ class MosaicController:
         ``s_t``, ``s_prev``: cap displacement now and one step ago, rad; ``a_prev``: the
         previous action (τ N·m, F N); ``s_target``: the desired displacement s*_{t+1}, rad.
         """
-        self._check_fitted()
+        self.check_is_fitted()
         a = np.asarray(a_prev, dtype=float)
         if a.shape != (2,):
-            raise ValueError(f"a_prev: expected (tau, F), shape (2,), found shape {a.shape}")
+            raise ParameterError(f"a_prev: expected (tau, F), shape (2,), found shape "
+                                 f"{a.shape}")
         v = np.array((s_t, s_prev, s_target, a[0], a[1], 1.0), dtype=float)
         if not np.isfinite(v).all():
             bad = [n for n, x in zip(("s_t", "s_prev", "s_target", "tau_prev", "F_prev"), v,
                                      strict=False) if not math.isfinite(x)]
-            raise ValueError(f"step: non-finite {', '.join(bad)}")
+            raise ParameterError(f"step: non-finite {', '.join(bad)}")
         v[:5] -= self._ref_mean
         v[:5] *= self._ref_inv_scale
         r = np.outer(v, v).ravel() @ self._weights
@@ -442,7 +428,7 @@ class MosaicController:
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         """Hyperparameters and every module's arrays (prefixes ``m0.``, ``m1.``…)."""
-        self._check_fitted()
+        self.check_is_fitted()
         fc = self.rf_cutoff_hz
         out: dict[str, np.ndarray] = {
             "module_names": np.asarray(self.names_, dtype=str),
@@ -457,12 +443,10 @@ class MosaicController:
         return out
 
     @classmethod
-    def from_arrays(cls, arrays: dict[str, np.ndarray]) -> MosaicController:
+    def from_arrays(cls, arrays: Mapping[str, np.ndarray]) -> MosaicController:
         """The fitted controller :meth:`to_arrays` saved."""
-        missing = [k for k in ("module_names", "rf_cutoff_hz", "rate_hz", "outside_quantile",
-                               "outside_margin_nats") if k not in arrays]
-        if missing:
-            raise ValueError(f"controller arrays: missing {', '.join(missing)}")
+        require_arrays(arrays, ("module_names", "rf_cutoff_hz", "rate_hz", "outside_quantile",
+                                "outside_margin_nats"), "controller")
         fc = float(arrays["rf_cutoff_hz"])
         ctl = cls(rf_cutoff_hz=None if math.isnan(fc) else fc,
                   rate_hz=float(arrays["rate_hz"]),
@@ -473,5 +457,5 @@ class MosaicController:
         modules = [Module.from_arrays(arrays, f"m{i}.") for i in range(len(names))]
         for i, (m, n) in enumerate(zip(modules, names, strict=True)):
             if m.name != n:
-                raise ValueError(f"controller arrays: module {i} is {m.name!r}, expected {n!r}")
+                raise ParameterError(f"controller arrays: module {i} is {m.name!r}, expected {n!r}")
         return ctl.fit(modules)

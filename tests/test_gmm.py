@@ -9,7 +9,9 @@ import numpy as np
 import pytest
 from sklearn.exceptions import NotFittedError
 
-from learning.gmm import GMM, Selection, select_n_components
+from learning.errors import ParameterError
+from learning.gmm import GMM
+from learning.model_selection import Selection, select_n_components
 from learning.mosaic import forward_rows, inverse_rows
 from services.sim.bottle.demonstration import make_demonstration
 
@@ -151,7 +153,8 @@ def test_bad_rows_raise_value_error_naming_what_was_wrong(inverse_model: GMM) ->
         inverse_model.predict(np.zeros(3))
     with pytest.raises(ValueError, match="x_in: 1 row"):
         inverse_model.predict(np.array([0.0, np.inf, 0.0, 0.0]))
-    with pytest.raises(ValueError, match="cannot fit 5 components"):
+    with pytest.raises(ParameterError, match="n_components: .* 3 rows and cannot fit 5 "
+                                             "components; use n_components ≤ 3"):
         GMM(5).fit(np.zeros((3, 2)))
     with pytest.raises(ValueError, match="no input_dims"):
         GMM(1).fit(np.random.default_rng(0).normal(size=(20, 2))).predict(np.zeros(1))
@@ -159,9 +162,13 @@ def test_bad_rows_raise_value_error_naming_what_was_wrong(inverse_model: GMM) ->
 
 def test_bad_hyperparameters_raise_value_error() -> None:
     X = np.random.default_rng(4).normal(size=(30, 2))
-    with pytest.raises(ValueError, match="n_components must be Integral"):
+    with pytest.raises(ParameterError, match=r"n_components must be an int in \[1, inf\), "
+                                             "got 2.5"):
         GMM(2.5).fit(X)  # type: ignore[arg-type]
-    with pytest.raises(ValueError, match="reg_covar and tol must be > 0"):
+    with pytest.raises(ParameterError, match=r"reg_covar must be a number in \(0, inf\), "
+                                             "got 0.0"):
         GMM(2, reg_covar=0.0).fit(X)
+    with pytest.raises(ParameterError, match="tol must be a number in .*, got nan"):
+        GMM(2, tol=float("nan")).fit(X)
     with pytest.raises(ValueError, match="input_dims"):
         GMM(2, input_dims=(0, 1)).fit(X)

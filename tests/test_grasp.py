@@ -6,14 +6,9 @@ import numpy as np
 import pytest
 from gmr import GMM as ReferenceGMM
 
-from learning.grasp import (
-    GraspModel,
-    matrix_to_quat,
-    o6_to_matrix,
-    pose_to_q,
-    quat_to_matrix,
-    quat_to_o6,
-)
+from learning.errors import ParameterError
+from learning.grasp import GraspModel, pose_to_q
+from learning.rotations import matrix_to_quat, o6_to_matrix, quat_to_matrix, quat_to_o6
 
 
 def cylinder_grasps(n: int = 600, seed: int = 0) -> np.ndarray:
@@ -242,3 +237,15 @@ def test_bad_query_shape_and_nan_refused(model: GraspModel) -> None:
     q[4] = np.nan
     with pytest.raises(ValueError, match="NaN"):
         model.plan(q)
+
+
+def test_more_components_than_grasps_is_a_parameter_error_naming_n_components() -> None:
+    X = cylinder_grasps(250)
+    with pytest.raises(ParameterError, match="n_components: X has 250 rows and cannot fit "
+                                             "5000 components; use n_components ≤ 250"):
+        GraspModel(5000).fit(X)
+    with pytest.raises(ParameterError, match=r"sigma must be a number in \(0, inf\), got nan"):
+        GraspModel(2, sigma=float("nan")).fit(X)
+    with pytest.raises(ParameterError, match="metric must be one of 'euclidean', "
+                                             "'mahalanobis', got 'cosine'"):
+        GraspModel(2, metric="cosine").fit(X)

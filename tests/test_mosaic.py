@@ -231,7 +231,8 @@ def test_bad_input_raises_value_error_naming_what_was_wrong(modules: list[Module
         fit_module([], name="x", n_components=2)
     with pytest.raises(ValueError, match="at least one Module"):
         MosaicController().fit([])
-    with pytest.raises(ValueError, match="rf_cutoff_hz must be None or > 0"):
+    with pytest.raises(ValueError, match=r"rf_cutoff_hz must be a number in \(0, inf\) or None, "
+                                         "got 0.0"):
         MosaicController(rf_cutoff_hz=0.0).fit(modules)
     wrong = Module("w", modules[0].forward,
                    GMM(2, input_dims=(0, 1)).fit(inverse_rows(good)), None, None,

@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 from scipy.linalg import block_diag
 
-from learning.grasp import GraspModel, o6_to_matrix, pose_to_q, quat_to_matrix
+from learning.compound_grasp import CompoundGraspModel
+from learning.grasp import GraspModel, pose_to_q
+from learning.rotations import o6_to_matrix, quat_to_matrix
 from learning.superquadric import (
     SHAPES,
-    CompoundGraspModel,
     Primitive,
     inside_outside,
     object_sigmoid,

@@ -28,8 +28,8 @@ from typing import Any
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from learning.grasp import quat_to_o6
 from learning.grasp_quality import epsilon_quality
+from learning.rotations import quat_to_o6
 from services.sim.bottle.models import hand_sha256
 from services.sim.grasp.world import GraspWorld, GraspWorldConfig, ObjectSpec
 
