@@ -9,14 +9,8 @@ import pybullet as p
 import pytest
 
 from services.sim.bottle.demonstration import BOTTLES, friction_torque
-from services.sim.bottle.models import HAND_JOINTS
-from services.sim.bottle.world import (
-    PAD_FRICTION,
-    BottleWorld,
-    Reading,
-    WorldConfig,
-    hand_urdf_path,
-)
+from services.sim.bottle.world import BottleWorld, Reading, WorldConfig
+from services.sim.hand import HAND_JOINTS, PAD_FRICTION, hand_urdf_path
 
 CAP_RADIUS_M = 0.055
 

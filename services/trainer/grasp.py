@@ -20,7 +20,7 @@ import numpy as np
 
 from learning.errors import PbdlabError
 from learning.grasp import GraspModel, GraspPlan
-from services.sim.bottle.models import hand_sha256  # imports no pybullet (which prints)
+from services.sim.hand import hand_sha256  # imports no pybullet (which prints)
 from services.trainer.artifact import ArtifactError, file_sha256, read_artifact, write_artifact
 
 __all__ = ["GRASP_KIND", "GraspModelFile", "load_grasp_model", "parse_pose", "plan_json",

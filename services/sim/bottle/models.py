@@ -1,15 +1,13 @@
-"""URDF models for the robot bottle-opening scene (thesis §4.3.4): hand, arm + hand, bottle.
+"""URDF models for the robot bottle-opening scene (thesis §4.3.4): arm + hand, and bottle.
 
-The hand is shipped as ``urdf/three_finger_hand.urdf`` (its kinematics are in the file's
-header comment). pybullet cannot attach one URDF to another, so :func:`write_arm_with_hand`
-merges the hand into pybullet_data's KUKA iiwa model at the flange and writes the result to a
-directory the caller owns; the bottle is generated per bottle height by :func:`bottle_urdf`.
-Lengths in m, masses in kg.
+The hand itself is :mod:`services.sim.hand`. pybullet cannot attach one URDF to another, so
+:func:`write_arm_with_hand` merges the hand into pybullet_data's KUKA iiwa model at the flange
+and writes the result to a directory the caller owns; the bottle is generated per bottle
+height by :func:`bottle_urdf`. Lengths in m, masses in kg.
 """
 
 from __future__ import annotations
 
-import hashlib
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,43 +15,21 @@ from pathlib import Path
 import pybullet_data
 
 from services.sim.bottle.demonstration import CAPS
+from services.sim.hand import hand_urdf_path
 
 __all__ = [
     "BottleGeometry",
     "FLANGE_OFFSET_M",
-    "HAND_JOINTS",
     "MOUNT_RANGE_RAD",
-    "PAD_FRICTION",
     "bottle_urdf",
-    "hand_urdf_path",
     "write_arm_with_hand",
 ]
 
 # Joint 7's frame to the flange face of the iiwa (the link_7 mesh ends there), m.
 FLANGE_OFFSET_M = 0.045
-# Lateral friction of the fingertip pads (rubber on a plastic cap, μ ≈ 1–1.5); Bullet
-# multiplies the two bodies' coefficients, so the cap is given 1.0 and μ = PAD_FRICTION.
-PAD_FRICTION = 1.2
 MOUNT_RANGE_RAD = 0.1
-HAND_JOINTS: tuple[str, ...] = (
-    "finger1_spread", "finger1_flex", "finger1_distal", "finger1_tip",
-    "finger2_spread", "finger2_flex", "finger2_distal", "finger2_tip",
-    "finger3_mount", "finger3_flex", "finger3_distal", "finger3_tip",
-)
 
-_URDF_DIR = Path(__file__).resolve().parents[1] / "urdf"
 _KUKA_URDF = Path(pybullet_data.getDataPath()) / "kuka_iiwa" / "model.urdf"
-
-
-def hand_urdf_path() -> Path:
-    """Path of the three-finger hand's URDF (root link ``palm`` on the flange face)."""
-    return _URDF_DIR / "three_finger_hand.urdf"
-
-
-def hand_sha256() -> str:
-    """sha256 of the hand URDF: what grasp datasets and models record, so a model made for
-    another hand is refused."""
-    return hashlib.sha256(hand_urdf_path().read_bytes()).hexdigest()
 
 
 def write_arm_with_hand(directory: Path) -> Path:

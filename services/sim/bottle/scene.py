@@ -14,11 +14,11 @@ import pybullet as p
 
 from services.sim.bottle.models import (
     FLANGE_OFFSET_M,
-    PAD_FRICTION,
     BottleGeometry,
     bottle_urdf,
     write_arm_with_hand,
 )
+from services.sim.hand import PAD_FRICTION
 
 __all__ = ["Scene", "build_scene", "solve_flange_down"]
 

@@ -31,19 +31,18 @@ import numpy as np
 import pybullet as p
 
 from services.sim.bottle.demonstration import BOTTLES, TABLE_Z_M
-from services.sim.bottle.models import PAD_FRICTION, BottleGeometry, hand_urdf_path
+from services.sim.bottle.models import BottleGeometry
 from services.sim.bottle.scene import build_scene, solve_flange_down
 from services.sim.bottle.thread import CapThread
-from services.sim.hand import OPEN_FLEX_RAD, Hand
+from services.sim.hand import OPEN_FLEX_RAD
+from services.sim.hand_control import Hand
 
 __all__ = [
     "ARM_BASE_M",
     "BOTTLE_XY_M",
-    "PAD_FRICTION",
     "BottleWorld",
     "Reading",
     "WorldConfig",
-    "hand_urdf_path",
 ]
 
 ARM_BASE_M = (-0.50, 0.0, TABLE_Z_M)  # on a pedestal level with the table top

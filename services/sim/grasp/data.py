@@ -30,8 +30,8 @@ from scipy.spatial.transform import Rotation
 
 from learning.grasp_quality import epsilon_quality
 from learning.rotations import quat_to_o6
-from services.sim.bottle.models import hand_sha256
 from services.sim.grasp.world import GraspWorld, GraspWorldConfig, ObjectSpec
+from services.sim.hand import hand_sha256
 
 __all__ = [
     "GenerationParams",

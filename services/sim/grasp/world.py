@@ -37,8 +37,7 @@ import numpy as np
 import pybullet as p
 import pybullet_data
 
-from services.sim.bottle.models import hand_urdf_path
-from services.sim.hand import DISTAL_RATIO, FINGERS
+from services.sim.hand import DISTAL_RATIO, FINGERS, hand_urdf_path
 
 __all__ = [
     "MESHES",
