@@ -28,7 +28,7 @@ from recorder.aligned_io import write_aligned
 from recorder.raw import RawWriter, metadata_json
 from recorder.reading import read_recording
 from services.sensors.messages import prepare
-from services.sim.bottle.demonstration import make_demonstration
+from services.sim.bottle.demonstration import make_bottle_demonstration
 from services.sim.devices import DEVICES, device_info, sample_device
 
 TARGET_X = 300.0
@@ -38,7 +38,7 @@ ANCHOR_NS = 1_800_000_000_000_000_000
 
 def write_long_recording(path: Path, minutes: float, setup: str = "b3c2") -> float:
     """Write ``minutes`` of rig data to ``path``; returns the recorded span, s."""
-    demo = make_demonstration(setup, 1, 0)
+    demo = make_bottle_demonstration(setup, 1, 0)
     samples = {d: sample_device(demo, d) for d in DEVICES}
     tiles = max(1, int(np.ceil(minutes * 60.0 / demo.duration_s)))
 

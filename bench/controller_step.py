@@ -22,14 +22,14 @@ from typing import Any
 import numpy as np
 
 from learning.mosaic import Module, MosaicController, fit_module
-from services.sim.bottle.demonstration import make_demonstration, table_4_2_groups
+from services.sim.bottle.demonstration import make_bottle_demonstration, table_4_2_groups
 
 TARGET_STEPS_PER_S = 10_000.0
 
 
 def cycle_array(setup: str, trial: int, index: int, seed: int) -> np.ndarray:
     """Cycle ``index`` of a simulated trial as (n, 3): s rad, τ N·m, F N at 100 Hz."""
-    return make_demonstration(setup, trial, seed).cycle_signals(index)
+    return make_bottle_demonstration(setup, trial, seed).cycle_signals(index)
 
 
 def thesis_clusters(seed: int, trials: tuple[int, ...]) -> list[list[np.ndarray]]:

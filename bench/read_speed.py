@@ -57,14 +57,14 @@ def build_recording(path: Path, minutes: float, seed: int = 0) -> int:
         while start_ns - HOST_T0_NS < minutes * 60e9:
             trial += 1
             setup = bottle.TRAINING_SETUPS[trial % len(bottle.TRAINING_SETUPS)]
-            demo = bottle.make_demonstration(setup, trial, seed)
+            demo = bottle.make_bottle_demonstration(setup, trial, seed)
             n += _write_demonstration(w, demo, start_ns, rng)
             start_ns += int((demo.duration_s + 1.0) * 1e9)
         w.finish()
     return n
 
 
-def _write_demonstration(w: RawWriter, demo: bottle.Demonstration, anchor_ns: int,
+def _write_demonstration(w: RawWriter, demo: bottle.BottleDemonstration, anchor_ns: int,
                          rng: np.random.Generator) -> int:
     rows: list[tuple[int, str, type[ProtoMessage], bytes, int, int]] = []
     for device in devices.DEVICES:

@@ -15,7 +15,7 @@ matrix-vector product over quadratic features plus a few reductions.
 
 Example
 -------
->>> from services.sim.bottle.demonstration import make_demonstration            # doctest: +SKIP
+>>> from services.sim.bottle.demonstration import make_bottle_demonstration     # doctest: +SKIP
 >>> modules = [fit_module(cycles, name="cluster_1"), ...]          # doctest: +SKIP
 >>> ctl = MosaicController(rf_cutoff_hz=2.0).fit(modules)          # doctest: +SKIP
 >>> out = ctl.step(s_t=0.1, s_prev=0.09, a_prev=(1.2, 25.0), s_target=0.11)  # doctest: +SKIP

@@ -17,7 +17,8 @@ from tqdm import tqdm
 
 from learning.errors import PbdlabError
 from services.sim.bottle.demonstration import TRAINING_SETUPS
-from services.sim.setups import check_setup, make_world
+from services.sim.setups import check_setup
+from services.sim.setups import make_demonstration as make_world
 from services.transport import free_loopback_endpoint
 
 RECORDER_READY_TIMEOUT_S = 60.0

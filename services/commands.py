@@ -24,11 +24,11 @@ def _devices(text: str) -> tuple[str, ...]:
 
 def cmd_sensors(args: argparse.Namespace) -> int:
     from services.sensors.rig import DeviceNode, RigConfig, run_rig
-    from services.sim.setups import world_devices
+    from services.sim.setups import setup_devices
 
     with open_session(_transport(args)) as session:
         if args.device == "rig":
-            here = (world_devices(args.setup) if args.devices is None
+            here = (setup_devices(args.setup) if args.devices is None
                     else _devices(args.devices))
             cfg = RigConfig(setup=args.setup, trial=args.trial, seed=args.seed,
                             speed=args.speed, rig=args.rig, devices=here,

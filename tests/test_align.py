@@ -15,7 +15,7 @@ from recorder.aligned_io import read_aligned, write_aligned
 from recorder.reading import read_recording
 from recorder.resample import cap_angle, lowpass, resample_linear, resample_rotation, slerp
 from recorder.taps import PulseSpec, fit_pulse, raised_cosine
-from services.sim.bottle.demonstration import make_demonstration
+from services.sim.bottle.demonstration import make_bottle_demonstration as make_demonstration
 from services.sim.devices import DEVICE_SPECS, DeviceClock, device_clock
 from services.sim.recording import simulated_recording
 from tests.conftest import pbdlab_cmd

@@ -13,11 +13,11 @@ from learning.errors import ParameterError
 from learning.gmm import GMM
 from learning.model_selection import Selection, select_n_components
 from learning.mosaic import forward_rows, inverse_rows
-from services.sim.bottle.demonstration import make_demonstration
+from services.sim.bottle.demonstration import make_bottle_demonstration
 
 
 def _cycle(setup: str, trial: int, index: int, seed: int = 0) -> np.ndarray:
-    return make_demonstration(setup, trial, seed).cycle_signals(index)
+    return make_bottle_demonstration(setup, trial, seed).cycle_signals(index)
 
 
 @pytest.fixture(scope="module")

@@ -22,11 +22,11 @@ from learning.mosaic import (
     forward_rows,
     inverse_rows,
 )
-from services.sim.bottle.demonstration import make_demonstration, table_4_2_groups
+from services.sim.bottle.demonstration import make_bottle_demonstration, table_4_2_groups
 
 
 def _cycle(setup: str, trial: int, index: int, seed: int = 0) -> np.ndarray:
-    return make_demonstration(setup, trial, seed).cycle_signals(index)
+    return make_bottle_demonstration(setup, trial, seed).cycle_signals(index)
 
 
 def _clusters(seed: int, trials: tuple[int, ...]) -> list[list[np.ndarray]]:

@@ -47,7 +47,7 @@ def _channel_metadata(key: str) -> dict[str, str]:
 def simulated_rows(seconds: float) -> list[tuple[int, str, type, bytes, int, int]]:
     """The first ``seconds`` of a simulated demonstration, as the rig publishes it: (receive
     ns, key, class, payload, seq, stamp ns), sorted by receive time."""
-    demo = bottle.make_demonstration("b3c2", 1, 7)
+    demo = bottle.make_bottle_demonstration("b3c2", 1, 7)
     rng = np.random.default_rng(7)
     rows: list[tuple[int, str, type, bytes, int, int]] = []
     for device in devices.DEVICES:

@@ -49,7 +49,7 @@ def _metadata(path: Path) -> dict[str, dict[str, str]]:
 
 @pytest.fixture(scope="module")
 def demo():
-    return bottle.make_demonstration(SETUP, TRIAL, SEED)
+    return bottle.make_bottle_demonstration(SETUP, TRIAL, SEED)
 
 
 def _check_trial(path: Path, demo, anchor_ns: int) -> None:

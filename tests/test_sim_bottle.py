@@ -14,9 +14,9 @@ from services.sim.bottle.demonstration import (
     PATCH_NAMES,
     SETUPS,
     TRAINING_SETUPS,
-    Demonstration,
+    BottleDemonstration,
     friction_torque,
-    make_demonstration,
+    make_bottle_demonstration,
     parse_setup,
 )
 from services.sim.devices import (
@@ -30,7 +30,7 @@ from services.sim.devices import (
 HARD_FIRST_CYCLE = ("b2c3", "b3c1", "b3c2", "b3c3", "b3c4", "b4c3")
 
 
-def _grid(demo: Demonstration, rate_hz: float = 1000.0) -> np.ndarray:
+def _grid(demo: BottleDemonstration, rate_hz: float = 1000.0) -> np.ndarray:
     return np.arange(0.0, demo.duration_s, 1.0 / rate_hz)
 
 
@@ -38,13 +38,13 @@ def _fingers(patch_indices: tuple[int, ...]) -> set[str]:
     return {PATCH_NAMES[i].split("_")[1] for i in patch_indices}
 
 
-def _far_from_taps(demo: Demonstration, t: np.ndarray, margin_s: float = 0.15) -> np.ndarray:
+def _far_from_taps(demo: BottleDemonstration, t: np.ndarray, margin_s: float = 0.15) -> np.ndarray:
     taps = np.concatenate([demo.tap_times_s, demo.end_tap_times_s])
     return np.all(np.abs(t[:, None] - taps[None, :]) > margin_s, axis=1)
 
 
 def test_same_seed_gives_identical_signals_and_another_seed_differs() -> None:
-    a, b, c = (make_demonstration("b3c2", 1, s) for s in (7, 7, 8))
+    a, b, c = (make_bottle_demonstration("b3c2", 1, s) for s in (7, 7, 8))
     t = _grid(a, 200.0)
     for name in ("wrench", "cap_angle", "grip_force", "tactile", "skeleton", "contact"):
         np.testing.assert_array_equal(getattr(a, name)(t), getattr(b, name)(t))
@@ -62,13 +62,13 @@ def test_same_seed_gives_identical_signals_and_another_seed_differs() -> None:
 @pytest.mark.parametrize("setup", HARD_FIRST_CYCLE)
 @pytest.mark.parametrize("trial", [1, 2, 3])
 def test_first_cycle_needs_much_more_torque_than_later_cycles(setup: str, trial: int) -> None:
-    peaks = [c.peak_torque_nm for c in make_demonstration(setup, trial).cycles]
+    peaks = [c.peak_torque_nm for c in make_bottle_demonstration(setup, trial).cycles]
     assert peaks[0] >= 1.5 * max(peaks[1:])
 
 
 @pytest.mark.parametrize("trial", range(1, 6))
 def test_honey_bottle_first_cycle_exceeds_three_newton_metres(trial: int) -> None:
-    demo = make_demonstration("b4c3", trial)
+    demo = make_bottle_demonstration("b4c3", trial)
     t = _grid(demo, 2000.0)
     assert demo.wrench(t)[:, 5].max() > 3.0
     assert demo.cycles[0].peak_torque_nm > 3.0
@@ -96,7 +96,7 @@ def test_honey_sticks_again_between_turns_and_dry_threads_do_not() -> None:
 
 
 def test_first_turn_torque_stays_high_after_break_away() -> None:
-    demo = make_demonstration("b3c3", 1)
+    demo = make_bottle_demonstration("b3c3", 1)
     first = demo.cycles[0]
     t = np.linspace(first.rotation_start_s, first.rotation_end_s, 2000)
     torque, angle = demo.wrench(t)[:, 5], demo.cap_angle(t)
@@ -106,7 +106,7 @@ def test_first_turn_torque_stays_high_after_break_away() -> None:
 
 def test_cycle_count_is_four_to_six_and_varies_between_trials() -> None:
     counts = [
-        len(make_demonstration(setup, trial, 3).cycles)
+        len(make_bottle_demonstration(setup, trial, 3).cycles)
         for setup in TRAINING_SETUPS
         for trial in range(1, 6)
     ]
@@ -116,15 +116,15 @@ def test_cycle_count_is_four_to_six_and_varies_between_trials() -> None:
 
 @pytest.mark.parametrize("trial", [1, 2, 3])
 def test_grip_depends_only_weakly_on_cap_size(trial: int) -> None:
-    small = make_demonstration("b3c1", trial).cycles[0].peak_grip_n
-    large = make_demonstration("b3c4", trial).cycles[0].peak_grip_n
+    small = make_bottle_demonstration("b3c1", trial).cycles[0].peak_grip_n
+    large = make_bottle_demonstration("b3c4", trial).cycles[0].peak_grip_n
     assert 10.0 < large < 100.0
     assert abs(small / large - 1.0) < 0.35
 
 
 @pytest.mark.parametrize(("setup", "fingers"), [("b3c1", 2), ("b3c2", 3), ("b3c4", 4)])
 def test_contact_patches_follow_cap_size_and_others_read_zero(setup: str, fingers: int) -> None:
-    demo = make_demonstration(setup, 1)
+    demo = make_bottle_demonstration(setup, 1)
     assert "thumb" in _fingers(demo.contact_patches)
     assert len(_fingers(demo.contact_patches)) == fingers
     t = _grid(demo)
@@ -139,7 +139,7 @@ def test_contact_patches_follow_cap_size_and_others_read_zero(setup: str, finger
 
 @pytest.mark.parametrize("setup", ["b3c1", "b3c3", "b4c3", "b5c5"])
 def test_pressure_times_area_over_contact_patches_is_grip_force(setup: str) -> None:
-    demo = make_demonstration(setup, 2)
+    demo = make_bottle_demonstration(setup, 2)
     t = _grid(demo)
     t = t[demo.contact(t)]
     idx = list(demo.contact_patches)
@@ -150,7 +150,7 @@ def test_pressure_times_area_over_contact_patches_is_grip_force(setup: str) -> N
 
 
 def test_grip_and_torque_are_zero_outside_contact() -> None:
-    demo = make_demonstration("b2c3", 1)
+    demo = make_bottle_demonstration("b2c3", 1)
     t = _grid(demo)
     outside = ~demo.contact(t)
     assert np.all(demo.grip_force(t)[outside] == 0.0)
@@ -163,7 +163,7 @@ def test_grip_and_torque_are_zero_outside_contact() -> None:
 
 @pytest.mark.parametrize("setup", ["b1c3", "b3c1", "b4c3"])
 def test_tap_pulses_peak_at_true_tap_times_in_every_channel(setup: str) -> None:
-    demo = make_demonstration(setup, 1, 5)
+    demo = make_bottle_demonstration(setup, 1, 5)
     taps = np.concatenate([demo.tap_times_s, demo.end_tap_times_s])
     assert len(taps) == 6
     assert np.all(np.diff(demo.tap_times_s) >= 0.35) and np.all(np.diff(demo.tap_times_s) <= 0.6)
@@ -183,7 +183,7 @@ def test_tap_pulses_peak_at_true_tap_times_in_every_channel(setup: str) -> None:
 
 
 def test_taps_precede_cycles_and_cap_lifts_after_the_last_cycle() -> None:
-    demo = make_demonstration("b3c3", 2)
+    demo = make_bottle_demonstration("b3c3", 2)
     assert 0.8 < demo.tap_times_s[0] < 1.2
     assert demo.tap_times_s[-1] < demo.cycles[0].contact_start_s
     assert demo.lift_time_s >= demo.cycles[-1].contact_end_s - 1e-9
@@ -192,13 +192,13 @@ def test_taps_precede_cycles_and_cap_lifts_after_the_last_cycle() -> None:
     assert after - before > 0.005
     total = sum(c.turn_rad for c in demo.cycles)
     assert demo.cap_angle(np.array([demo.duration_s]))[0] == pytest.approx(total)
-    no_end = make_demonstration("b3c3", 2, end_taps=False)
+    no_end = make_bottle_demonstration("b3c3", 2, end_taps=False)
     assert no_end.end_tap_times_s.shape == (0,)
     assert no_end.duration_s < demo.duration_s
 
 
 def test_cap_quaternion_encodes_the_accumulated_angle() -> None:
-    demo = make_demonstration("b3c4", 1)
+    demo = make_bottle_demonstration("b3c4", 1)
     t = _grid(demo, 100.0)
     _, q = demo.cap_pose(t)
     np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0)
@@ -209,7 +209,7 @@ def test_cap_quaternion_encodes_the_accumulated_angle() -> None:
 @pytest.mark.parametrize("seed", [0, 1, 2])
 @pytest.mark.parametrize("device", DEVICES)
 def test_sequence_gaps_are_exactly_the_dropped_samples(device: str, seed: int) -> None:
-    samples = sample_device(make_demonstration("b3c2", 1, seed), device)
+    samples = sample_device(make_bottle_demonstration("b3c2", 1, seed), device)
     seq = samples.seq.astype(np.int64)
     assert samples.seq.dtype == np.uint64 and seq[0] == 0
     assert int((np.diff(seq) - 1).sum()) == samples.dropped
@@ -218,13 +218,14 @@ def test_sequence_gaps_are_exactly_the_dropped_samples(device: str, seed: int) -
 
 
 def test_force_torque_sensor_does_drop_samples() -> None:
-    dropped = [sample_device(make_demonstration("b3c2", 1, s), "ft").dropped for s in range(3)]
+    dropped = [sample_device(make_bottle_demonstration("b3c2", 1, s), "ft").dropped
+               for s in range(3)]
     assert sum(dropped) > 0
 
 
 @pytest.mark.parametrize("device", DEVICES)
 def test_clock_stamps_increase_and_fit_recovers_offset_and_drift(device: str) -> None:
-    demo = make_demonstration("b4c3", 3, 11)
+    demo = make_bottle_demonstration("b4c3", 3, 11)
     samples = sample_device(demo, device)
     clock = device_clock(demo, device)
     assert samples.clock_ns.dtype == np.int64
@@ -236,7 +237,7 @@ def test_clock_stamps_increase_and_fit_recovers_offset_and_drift(device: str) ->
 
 
 def test_device_values_have_documented_shapes_and_ranges() -> None:
-    demo = make_demonstration("b3c3", 1)
+    demo = make_bottle_demonstration("b3c3", 1)
     n_patches, n_joints = len(PATCH_NAMES), len(JOINT_NAMES)
     shapes = {
         "ft": {"wrench": (6,)},
@@ -268,11 +269,11 @@ def test_parse_setup_error_names_the_bad_setup_and_the_valid_ones() -> None:
     with pytest.raises(ValueError, match=r"'b9c9'.*b3c2"):
         parse_setup("b9c9")
     with pytest.raises(ValueError, match="b7c1"):
-        make_demonstration("b7c1", 1)
+        make_bottle_demonstration("b7c1", 1)
 
 
 def test_unknown_device_is_rejected_by_name() -> None:
-    demo = make_demonstration("b1c3", 1)
+    demo = make_bottle_demonstration("b1c3", 1)
     with pytest.raises(ValueError, match="'sonar'"):
         sample_device(demo, "sonar")
     with pytest.raises(ValueError, match="'sonar'"):
@@ -280,7 +281,7 @@ def test_unknown_device_is_rejected_by_name() -> None:
 
 
 def test_ground_truth_and_device_descriptions_are_json() -> None:
-    demo = make_demonstration("b6c3", 1)
+    demo = make_bottle_demonstration("b6c3", 1)
     truth = json.loads(json.dumps(demo.ground_truth()))
     assert truth["session_id"] == "b6c3_t1" and len(truth["cycles"]) == len(demo.cycles)
     devices = json.loads(json.dumps(ground_truth_devices(demo)))

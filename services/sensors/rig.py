@@ -26,7 +26,10 @@ from recorder.capture import received_counts
 from services.sensors.messages import STREAMS, PreparedStream, prepare
 from services.sensors.player import declare_publisher, play, wait_matching
 from services.sim import devices
-from services.sim.setups import World, check_setup, make_world, world_devices
+from services.sim.setups import Demonstration as World
+from services.sim.setups import check_setup
+from services.sim.setups import make_demonstration as make_world
+from services.sim.setups import setup_devices as world_devices
 
 ALL_DEVICES = ("ft", "mocap", "tactile", "kinect")
 

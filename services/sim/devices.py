@@ -1,10 +1,10 @@
 """Simulated device clocks and sampling for the bottle-cap rig (thesis §4.3.1, "Sensors").
 
-Each device samples a ``Demonstration`` at its own irregular instants, stamps each sample with
-its own clock (an offset of 0.3–5 s, a drift of 10–80 ppm and stamp jitter), drops samples now
-and then, and adds sensor noise. ``t_s`` is the true world time of each acquisition, so the
-aligner's output can be checked against it; ``clock_ns`` is what the publisher sends as
-``stamp_ns = anchor_unix_ns + clock_ns``.
+Each device samples a demonstration (``services.sim.setups.Demonstration``) at its own
+irregular instants, stamps each sample with its own clock (an offset of 0.3–5 s, a drift of
+10–80 ppm and stamp jitter), drops samples now and then, and adds sensor noise. ``t_s`` is the
+true world time of each acquisition, so the aligner's output can be checked against it;
+``clock_ns`` is what the publisher sends as ``stamp_ns = anchor_unix_ns + clock_ns``.
 """
 
 from __future__ import annotations
@@ -22,9 +22,9 @@ from services.sim.bottle.demonstration import (
     JOINT_NAMES,
     PATCH_AREA_MM2,
     PATCH_NAMES,
-    Demonstration,
+    BottleDemonstration,
 )
-from services.sim.setups import World, world_devices
+from services.sim.setups import Demonstration, setup_devices
 
 __all__ = [
     "DEVICES",
@@ -161,13 +161,13 @@ def _spec(device: str) -> DeviceSpec:
         raise ValueError(f"unknown device {device!r}; valid devices: {valid}") from None
 
 
-def _rng(demo: World, device: str, stream: int, *extra: int) -> np.random.Generator:
+def _rng(demo: Demonstration, device: str, stream: int, *extra: int) -> np.random.Generator:
     """Generator for (seed, trial, setup, device, stream, extra…); never Python ``hash()``."""
     keys = [demo.seed, demo.trial, demo.setup_spec.index, 10 * DEVICES.index(device) + stream]
     return np.random.default_rng(np.random.SeedSequence([*keys, *extra]))
 
 
-def device_clock(demo: World, device: str) -> DeviceClock:
+def device_clock(demo: Demonstration, device: str) -> DeviceClock:
     """The clock of ``device`` during ``demo``; deterministic per (device, setup, trial, seed)."""
     spec = _spec(device)
     rng = _rng(demo, device, 1)
@@ -223,14 +223,14 @@ def _noisy_rotation(q: np.ndarray, sigma_rad: float, rng: np.random.Generator) -
 
 
 def _ft_values(
-    demo: Demonstration, spec: DeviceSpec, t: np.ndarray, rng: np.random.Generator
+    demo: BottleDemonstration, spec: DeviceSpec, t: np.ndarray, rng: np.random.Generator
 ) -> dict[str, np.ndarray]:
     sigma = np.repeat([spec.force_noise_n, spec.torque_noise_nm], 3)
     return {"wrench": demo.wrench(t) + rng.normal(0.0, 1.0, (len(t), 6)) * sigma}
 
 
 def _mocap_values(
-    demo: Demonstration, spec: DeviceSpec, t: np.ndarray, rng: np.random.Generator
+    demo: BottleDemonstration, spec: DeviceSpec, t: np.ndarray, rng: np.random.Generator
 ) -> dict[str, np.ndarray]:
     out: dict[str, np.ndarray] = {}
     for body, pose in (("cap", demo.cap_pose), ("hand", demo.hand_pose)):
@@ -241,7 +241,7 @@ def _mocap_values(
 
 
 def _tactile_values(
-    demo: Demonstration, spec: DeviceSpec, t: np.ndarray, rng: np.random.Generator
+    demo: BottleDemonstration, spec: DeviceSpec, t: np.ndarray, rng: np.random.Generator
 ) -> dict[str, np.ndarray]:
     sigma = np.full(len(PATCH_NAMES), spec.idle_pressure_noise_kpa)
     sigma[list(demo.contact_patches)] = spec.pressure_noise_kpa
@@ -250,7 +250,7 @@ def _tactile_values(
 
 
 def _kinect_values(
-    demo: World, spec: DeviceSpec, t: np.ndarray, rng: np.random.Generator
+    demo: Demonstration, spec: DeviceSpec, t: np.ndarray, rng: np.random.Generator
 ) -> dict[str, np.ndarray]:
     pos = demo.skeleton(t)
     pos += rng.normal(0.0, spec.position_noise_m, pos.shape)
@@ -264,8 +264,8 @@ def _kinect_values(
     return {"positions": pos, "states": states}
 
 
-# The bottle-only devices take a bottle Demonstration; sample_device has already checked that
-# the world is watched by the device (world_devices), so the table is typed loosely.
+# The bottle-only devices take a BottleDemonstration; sample_device has already checked that
+# the demonstration is watched by the device (setup_devices), so the table is typed loosely.
 _VALUES: dict[str, Callable[[Any, DeviceSpec, np.ndarray, np.random.Generator],
                             dict[str, np.ndarray]]] = {
     "ft": _ft_values,
@@ -276,7 +276,7 @@ _VALUES: dict[str, Callable[[Any, DeviceSpec, np.ndarray, np.random.Generator],
 
 
 def sample_device(
-    demo: World, device: str, *, seed_offset: int = 0, clock: DeviceClock | None = None,
+    demo: Demonstration, device: str, *, seed_offset: int = 0, clock: DeviceClock | None = None,
     spec: DeviceSpec | None = None,
 ) -> DeviceSamples:
     """Sample ``demo`` over world time [0, ``demo.duration_s``] as ``device`` would.
@@ -286,8 +286,8 @@ def sample_device(
     ``spec`` replace the device's own (for sweeps over clocks and sensor noise).
     """
     spec = spec or _spec(device)
-    if device not in world_devices(demo.setup):
-        raise ValueError(f"{demo.setup} is watched only by {', '.join(world_devices(demo.setup))}"
+    if device not in setup_devices(demo.setup):
+        raise ValueError(f"{demo.setup} is watched only by {', '.join(setup_devices(demo.setup))}"
                          f", not by {device}")
     if int(seed_offset) != seed_offset or seed_offset < 0:
         raise ValueError(f"seed_offset must be an integer ≥ 0, found {seed_offset!r}")
@@ -355,7 +355,7 @@ def device_info(device: str) -> dict[str, object]:
 
 
 def ground_truth_devices(
-    demo: World, samples: Mapping[str, DeviceSamples] | None = None
+    demo: Demonstration, samples: Mapping[str, DeviceSamples] | None = None
 ) -> dict[str, dict[str, float | int]]:
     """JSON-able clock truth per device: offset_s (s), drift_ppm, jitter_s (s), rate (Hz), drops.
 
@@ -363,7 +363,7 @@ def ground_truth_devices(
     ``seed_offset=0``.
     """
     out: dict[str, dict[str, float | int]] = {}
-    for device in world_devices(demo.setup):
+    for device in setup_devices(demo.setup):
         clock = device_clock(demo, device)
         got = samples.get(device) if samples is not None else None
         if got is None:

@@ -18,7 +18,7 @@ from services.sim.bottle.demonstration import (
     JOINT_NAMES,
     PATCH_AREA_MM2,
     PATCH_NAMES,
-    make_demonstration,
+    make_bottle_demonstration,
 )
 from services.sim.devices import (
     DEVICES,
@@ -49,7 +49,7 @@ def simulated_recording(
 
     The ``sim_ground_truth`` metadata holds each device's true clock, as a rig recording's does.
     """
-    demo = make_demonstration(setup, trial, seed, end_taps=end_taps)
+    demo = make_bottle_demonstration(setup, trial, seed, end_taps=end_taps)
     clocks = dict(clocks or {})
     truth = demo.ground_truth()
     truth["devices"] = {}

@@ -41,11 +41,11 @@ __all__ = [
     "Bottle",
     "Cap",
     "Cycle",
-    "Demonstration",
+    "BottleDemonstration",
     "Setup",
     "contact_patches",
     "friction_torque",
-    "make_demonstration",
+    "make_bottle_demonstration",
     "parse_setup",
     "table_4_2_cluster",
     "table_4_2_groups",
@@ -607,7 +607,7 @@ def as_times(t: np.ndarray) -> np.ndarray:
 
 
 @dataclass(frozen=True, eq=False)
-class Demonstration:
+class BottleDemonstration:
     """One simulated demonstration; evaluators take true world times ``t`` (n,) in s.
 
     Attributes
@@ -774,9 +774,9 @@ def _readonly(a: np.ndarray) -> np.ndarray:
     return a
 
 
-def make_demonstration(
+def make_bottle_demonstration(
     setup: str, trial: int, seed: int = 0, *, end_taps: bool = True
-) -> Demonstration:
+) -> BottleDemonstration:
     """Draw the demonstration of ``setup`` (e.g. ``"b3c2"``), trial ``trial`` (≥ 1).
 
     Deterministic for ``(setup, trial, seed)``: the generator is seeded from
@@ -790,7 +790,7 @@ def make_demonstration(
         raise ValueError(f"seed must be an integer ≥ 0, found {seed!r}")
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), int(trial), spec.index]))
     plan, duration = _draw_plan(spec, rng, end_taps)
-    return Demonstration(
+    return BottleDemonstration(
         setup=spec.name,
         trial=int(trial),
         seed=int(seed),
@@ -820,10 +820,10 @@ def table_4_2_cluster(setup: str, cycle: int) -> int:
 
 
 def table_4_2_groups(seed: int, trials: tuple[int, ...]) -> list[list[np.ndarray]]:
-    """Noise-free cycles (:meth:`Demonstration.cycle_signals`) of the training setups'
+    """Noise-free cycles (:meth:`BottleDemonstration.cycle_signals`) of the training setups'
     first four cycles, grouped as Table 4.2's clusters 1–3: phase I before phase II in each,
     then by setup, trial and cycle."""
-    demos = {(s, t): make_demonstration(s, t, seed) for s in TRAINING_SETUPS for t in trials}
+    demos = {(s, t): make_bottle_demonstration(s, t, seed) for s in TRAINING_SETUPS for t in trials}
     keys = [(s, t, 1) for s in TRAINING_SETUPS for t in trials]
     keys += [(s, t, k) for s in TRAINING_SETUPS for t in trials for k in (2, 3, 4)]
     groups: list[list[np.ndarray]] = [[], [], []]
