@@ -2,7 +2,7 @@
 
 1. Collect the four primitives × 5 demonstrations through the Kinect process and the
    recorder (``pbdlab collect boxes``, seed 0) and 5 more of each with another seed (held out).
-2. Train (``train_mimesis``): the time to fit the four HMMs from the recordings, against the
+2. Train (``train_boxes``): the time to fit the four HMMs from the recordings, against the
    same fits with diagonal covariances in the same run (the target: under 10 s).
 3. Recognition of the 20 held-out demonstrations (target ≥ 95 %).
 4. Generation of one motion, median of 50 (target under 50 ms).
@@ -29,14 +29,16 @@ from typing import Any
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from learning.mimesis import LeftToRightHMM, generate, mix
-from services.mimesis_tasks import infer, lift_box, measure_effects, recognize_file
+from learning.generation import generate
+from learning.hmm import LeftToRightHMM
+from learning.mixing import mix
+from services.app.boxes import infer, lift_box, measure_effects, recognize_file
 from services.sim.boxes.demonstration import BOX_TASKS
 from services.trainer.boxes import (
-    load_mimesis,
+    load_boxes_model,
     quiet_hmmlearn,
     read_motion,
-    train_mimesis,
+    train_boxes,
 )
 
 THESIS_SIZES_CM = (27.0, 30.0, 36.0, 40.0)  # Table 5.2
@@ -87,13 +89,13 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         _collect(held_dir, 1)
     res["collect_s"] = time.perf_counter() - t0
     _log(f"collected in {res['collect_s']:.0f} s")
-    rep = train_mimesis(train_dir, model_dir, seed=0)
+    rep = train_boxes(train_dir, model_dir, seed=0)
     res["train"] = {k: rep[k] for k in ("n_states", "states_cv_choice", "read_s", "cv_s",
                                         "fit_s", "stress", "stress1", "classical_stress1",
                                         "negative_eigen_fraction")}
     res["fit_times"] = _fit_times(train_dir, rep["n_states"])
     _log(f"fit {res['fit_times']['full']:.2f} s full, {res['fit_times']['diag']:.2f} s diag")
-    model = load_mimesis(model_dir)
+    model = load_boxes_model(model_dir)
     hits = []
     for f in sorted(held_dir.glob("*.raw.mcap")):
         got = recognize_file(model, f)

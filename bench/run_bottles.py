@@ -56,13 +56,13 @@ def expectation(r: dict[str, Any]) -> str:
 
 
 def train_default(out: Path) -> None:
-    from services.align_files import simulate_aligned_dataset
+    from services.app.align import simulate_aligned_dataset
     from services.sim.bottle.demonstration import TRAINING_SETUPS
-    from services.trainer.bottle import TrainConfig, train_mosaic
+    from services.trainer.bottle import TrainConfig, train_bottle
 
     data = out.parent / "dataset"
     simulate_aligned_dataset(data, TRAINING_SETUPS, 3, 0, jobs=2)
-    train_mosaic(data, out, TrainConfig())
+    train_bottle(data, out, TrainConfig())
 
 
 def main() -> None:

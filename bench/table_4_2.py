@@ -30,7 +30,7 @@ from learning.clustering import (
     within_group_threshold,
 )
 from learning.dtw import distance_matrix, normalise
-from services.align_files import simulate_aligned_dataset
+from services.app.align import simulate_aligned_dataset
 from services.sim.bottle.demonstration import TRAINING_SETUPS, table_4_2_cluster
 from services.trainer.bottle_dataset import Cycle, DatasetError, load_cycles
 

@@ -13,7 +13,7 @@ matrices' upper triangles is printed for information (the definitions differ).
 Whole training: ``python -m services.cli train bottle DIR --out OUT`` in a fresh process,
 wall clock, and the stage times it wrote to ``OUT/report/report.json``.
 
-    python -m bench.train_mosaic [--dataset DIR] [--repeats 3] [--seed 0] [--json OUT]
+    python -m bench.train_bottle [--dataset DIR] [--repeats 3] [--seed 0] [--json OUT]
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ from dtaidistance import dtw_ndim
 from scipy.stats import spearmanr
 
 from learning.dtw import distance_matrix, normalise
-from services.align_files import simulate_aligned_dataset
+from services.app.align import simulate_aligned_dataset
 from services.sim.bottle.demonstration import TRAINING_SETUPS
 from services.trainer.bottle_dataset import load_cycles
 

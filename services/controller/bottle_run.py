@@ -18,6 +18,7 @@ import numpy as np
 import schemas
 from services.controller.bottle import CycleResult, RunConfig, RunResult, run_bottle
 from services.controller.node import RobotNode, RunSession
+from services.trainer.bottle import BottleModel
 from services.transport import TransportConfig, open_session
 
 __all__ = ["JOINT_NAMES", "RunRequest", "run_request"]
@@ -88,16 +89,16 @@ def _import_pybullet_quietly() -> None:
         os.close(saved)
 
 
-def run_request(req: RunRequest, *,
+def run_request(req: RunRequest, *, loaded: BottleModel | None = None,
                 on_cycle: Callable[[CycleResult], None] | None = None) -> RunResult:
     """Run one bottle; raises ``ArtifactError`` for a bad model folder."""
     from recorder.capture import Capture, CaptureConfig
 
     _import_pybullet_quietly()
     from services.sim.bottle.world import BottleWorld, WorldConfig
-    from services.trainer.bottle import load_model
+    from services.trainer.bottle import load_bottle_model
 
-    model = load_model(req.model)
+    model = loaded if loaded is not None else load_bottle_model(req.model)
     ctl = model.fresh(single=req.single)
     cfg = RunConfig(turn_rad=model.turn_rad, rate_by_s_rad_s=model.rate_by_s_rad_s,
                     grip_per_torque=model.grip_per_torque, max_cycles=req.max_cycles)

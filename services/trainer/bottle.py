@@ -42,11 +42,11 @@ from services.trainer.artifact import read_artifact, write_artifact
 from services.trainer.bottle_dataset import Cycle, Dataset, DatasetError, load_cycles
 from services.trainer.bottle_report import bic_png, heatmap_png, table_4_2
 
-__all__ = ["KIND", "VERSION", "MosaicModel", "TrainConfig", "TrainResult", "load_model",
-           "train_mosaic"]
+__all__ = ["BOTTLE_KIND", "BOTTLE_VERSION", "BottleModel", "FittedBottle", "TrainConfig",
+           "TrainResult", "fit_bottle", "load_bottle_model", "train_bottle", "write_bottle"]
 
-KIND = "bottle"
-VERSION = 1
+BOTTLE_KIND = "bottle"
+BOTTLE_VERSION = 1
 
 
 @dataclass(frozen=True)
@@ -72,7 +72,7 @@ class TrainResult:
 
 
 @dataclass(frozen=True, eq=False)
-class MosaicModel:
+class BottleModel:
     """A loaded model: the modular controller, the one-GMM baseline and the task's rates."""
 
     path: Path
@@ -185,9 +185,9 @@ def _labels(cycles: list[Cycle], members: list[int]) -> list[str]:
     return sorted({cycles[i].label for i in members})
 
 
-def train_mosaic(dataset: Path, out: Path, cfg: TrainConfig | None = None, *,
+def train_bottle(dataset: Path, out: Path, cfg: TrainConfig | None = None, *,
                  progress: Callable[[str], None] | None = None) -> TrainResult:
-    """Train from the aligned files in ``dataset`` and write the model folder ``out``.
+    """Read the aligned files in ``dataset``, fit, and write the model folder ``out``.
 
     ``progress`` is called with a short description after each of the stages (read, DTW,
     clustering, each module fit, writing). Raises :class:`DatasetError` for a dataset that
@@ -195,13 +195,45 @@ def train_mosaic(dataset: Path, out: Path, cfg: TrainConfig | None = None, *,
     """
     cfg = cfg or TrainConfig()
     tick = progress or (lambda _s: None)
-    times: dict[str, float] = {}
     t0 = time.perf_counter()
     data: Dataset = load_cycles(Path(dataset), n_cycles=cfg.n_cycles, max_gap_s=cfg.max_gap_s)
-    cycles = data.cycles
-    times["read_s"] = time.perf_counter() - t0
-    tick(f"read {len(cycles)} cycles of {len(data.setups)} setups")
+    read_s = time.perf_counter() - t0
+    tick(f"read {len(data.cycles)} cycles of {len(data.setups)} setups")
+    fitted = fit_bottle(data, cfg, progress=tick)
+    fitted.timings_s["read_s"] = read_s
+    fitted.timings_s["total_s"] += read_s
+    write_bottle(fitted, Path(out))
+    tick(f"wrote {out}")
+    return TrainResult(Path(out), fitted.report, fitted.timings_s)
 
+
+@dataclass
+class FittedBottle:
+    """A bottle model fitted in memory: its arrays, report, report files and manifest info."""
+
+    arrays: dict[str, np.ndarray]
+    report: dict[str, Any]
+    files: dict[str, bytes]
+    info: dict[str, Any]
+    timings_s: dict[str, float]
+
+
+def write_bottle(fitted: FittedBottle, out: Path) -> Path:
+    """Write a fitted bottle model as a model folder (atomically), its report beside it."""
+    report = (json.dumps(fitted.report, indent=1) + "\n").encode()
+    return write_artifact(Path(out), kind=BOTTLE_KIND, version=BOTTLE_VERSION,
+                          arrays=fitted.arrays, info=fitted.info,
+                          extra_files={"report/report.json": report, **fitted.files})
+
+
+def fit_bottle(data: Dataset, cfg: TrainConfig | None = None, *,
+               progress: Callable[[str], None] | None = None) -> FittedBottle:
+    """DTW, Algorithm 1 and the modules' GMMs on the cycles of ``data``; nothing written."""
+    cfg = cfg or TrainConfig()
+    tick = progress or (lambda _s: None)
+    times: dict[str, float] = {}
+    t0 = time.perf_counter()
+    cycles = data.cycles
     t1 = time.perf_counter()
     series, mean, std = normalise([c.data for c in cycles])
     dist = distance_matrix(series, jobs=cfg.jobs)
@@ -211,7 +243,8 @@ def train_mosaic(dataset: Path, out: Path, cfg: TrainConfig | None = None, *,
     try:
         th = within_group_threshold(dist, [(c.setup, c.cycle) for c in cycles], margin=cfg.margin)
     except ValueError as exc:
-        raise DatasetError(f"{dataset}: {exc}") from None
+        where = data.files[0][0].parent if data.files else "dataset"
+        raise DatasetError(f"{where}: {exc}") from None
     result = threshold_agglomerative(dist, th.value)
     clusters = _numbered(cycles, result)
     reference = scipy_average_clusters(dist, th.value)
@@ -268,8 +301,7 @@ def train_mosaic(dataset: Path, out: Path, cfg: TrainConfig | None = None, *,
               for n, mod in zip(names, modules, strict=False)
               if mod.forward_selection is not None and mod.inverse_selection is not None]
     times["total_s"] = time.perf_counter() - t0  # all but writing the folder
-    files = {"report/report.json": (json.dumps(report, indent=1) + "\n").encode(),
-             "report/table_4_2.md": table.encode(),
+    files = {"report/table_4_2.md": table.encode(),
              "report/heatmap.png": heatmap_png(dist, cycles, th.value)}
     if curves:
         files["report/bic.png"] = bic_png(curves)
@@ -282,17 +314,14 @@ def train_mosaic(dataset: Path, out: Path, cfg: TrainConfig | None = None, *,
             "metrics": {"clusters": len(clusters), "threshold": th.value,
                         "merge_levels": result.levels, "scipy_agrees": report["scipy_agrees"]},
             "modules": names}
-    write_artifact(Path(out), kind=KIND, version=VERSION, arrays=arrays, info=info,
-                   extra_files=files)
-    tick(f"wrote {out}")
-    return TrainResult(Path(out), report, times)
+    return FittedBottle(arrays, report, files, info, times)
 
 
-def load_model(folder: Path) -> MosaicModel:
-    """Load a model folder written by :func:`train_mosaic` (checked: files, version, sha256)."""
+def load_bottle_model(folder: Path) -> BottleModel:
+    """Load a model folder written by :func:`train_bottle` (checked: files, version, sha256)."""
     from services.trainer.artifact import ArtifactError
 
-    art = read_artifact(Path(folder), kind=KIND, version=VERSION)
+    art = read_artifact(Path(folder), kind=BOTTLE_KIND, version=BOTTLE_VERSION)
 
     def part(prefix: str) -> dict[str, np.ndarray]:
         return {k[len(prefix):]: v for k, v in art.arrays.items() if k.startswith(prefix)}
@@ -306,5 +335,5 @@ def load_model(folder: Path) -> MosaicModel:
         rate_by_s = np.asarray(art.arrays["task.rate_by_s_rad_s"], dtype=float)
     except (KeyError, ValueError) as exc:
         raise ArtifactError(f"{Path(folder) / 'arrays.npz'}: {exc}") from None
-    return MosaicModel(Path(folder), art.manifest, controller, single, rate, turn_rad,
+    return BottleModel(Path(folder), art.manifest, controller, single, rate, turn_rad,
                        grip_ratio, rate_by_s)

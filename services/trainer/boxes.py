@@ -25,24 +25,26 @@ from threadpoolctl import threadpool_limits
 
 from learning.arm_angles import ANGLE_NAMES
 from learning.errors import PbdlabError
+from learning.hmm import LeftToRightHMM
 from learning.kinect_motion import KinectMotionError, skeleton_to_angles, training_motions
-from learning.mimesis import LeftToRightHMM, ProtoSymbolSpace, select_n_states
+from learning.model_selection import select_n_states
+from learning.protosymbols import ProtoSymbolSpace
 from recorder.reading import read_recording
 from services.sim.boxes.demonstration import BOX_TASKS
 from services.trainer.artifact import ArtifactError, file_sha256, read_artifact, write_artifact
 
-__all__ = ["MIMESIS_KIND", "MimesisModel", "Motion", "fit_hmm", "load_mimesis", "read_motion",
-           "train_mimesis"]
+__all__ = ["BOXES_KIND", "BoxesModel", "Motion", "fit_hmm", "load_boxes_model", "read_motion",
+           "train_boxes"]
 
-MIMESIS_KIND = "boxes"
-MIMESIS_VERSION = 1
+BOXES_KIND = "boxes"
+BOXES_VERSION = 1
 RATE_HZ = 30.0
 CUTOFFS_HZ = (1.0, 5.0, 10.0)
 STATE_CANDIDATES = (4, 6, 8, 10, 12, 14)
 THESIS_STATES = 10
 
 
-class MimesisTrainError(PbdlabError):
+class BoxesTrainError(PbdlabError):
     """Recordings that cannot be trained on."""
 
 
@@ -63,10 +65,10 @@ def read_motion(path: Path) -> Motion:
     try:
         rec = read_recording(path)
     except (PbdlabError, OSError) as exc:
-        raise MimesisTrainError(f"{path}: {exc}") from None
+        raise BoxesTrainError(f"{path}: {exc}") from None
     sk = rec.skeleton
     if sk is None or len(sk.stamp_ns) < 10:
-        raise MimesisTrainError(f"{path}: no Kinect skeleton stream (or fewer than 10 frames)")
+        raise BoxesTrainError(f"{path}: no Kinect skeleton stream (or fewer than 10 frames)")
     session = rec.metadata.get("session", {})
     setup = session.get("setup") or path.name.split("_t")[0]
     task = BOX_TASKS.get(setup)
@@ -77,12 +79,12 @@ def read_motion(path: Path) -> Motion:
                                   sk.joint_names, rate_hz=RATE_HZ)
         versions = training_motions(t, q, CUTOFFS_HZ)
     except KinectMotionError as exc:
-        raise MimesisTrainError(f"{path}: {exc}") from None
+        raise BoxesTrainError(f"{path}: {exc}") from None
     return Motion(path, setup, primitive, session.get("session_id", path.stem), versions)
 
 
 @dataclass
-class MimesisModel:
+class BoxesModel:
     """A loaded mimesis model: one HMM per primitive and the proto-symbol space over them."""
 
     folder: Path
@@ -129,8 +131,8 @@ def _choose_states(by_primitive: dict[str, list[Motion]], seed: int
         folds = min(5, len(motions))
         seqs = [m.versions[1] for m in motions]  # the 5 Hz version stands for each
         if folds < 2:
-            raise MimesisTrainError(f"primitive {name!r}: {len(motions)} demonstration(s); "
-                                    f"cross-validation needs at least 2 (or fix --states)")
+            raise BoxesTrainError(f"primitive {name!r}: {len(motions)} demonstration(s); "
+                                    f"cross-validation needs at least 2 (or fix n_states)")
         with quiet_hmmlearn():
             sel = select_n_states(seqs, STATE_CANDIDATES, folds=folds, random_state=seed)
         report[name] = {"candidates": [int(c) for c in sel.candidates],
@@ -141,7 +143,7 @@ def _choose_states(by_primitive: dict[str, list[Motion]], seed: int
     return max(chosen), report
 
 
-def train_mimesis(source: Path, out: Path, *, n_states: int | None = THESIS_STATES,
+def train_boxes(source: Path, out: Path, *, n_states: int | None = THESIS_STATES,
                   seed: int = 0, cross_validate: bool = True,
                   progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Train from the raw recordings in ``source``; write the model folder ``out``.
@@ -151,11 +153,11 @@ def train_mimesis(source: Path, out: Path, *, n_states: int | None = THESIS_STAT
     ``cross_validate`` is False.
     """
     if n_states is not None and not 2 <= n_states <= 60:
-        raise MimesisTrainError(f"--states must be in 2..60, got {n_states}")
+        raise BoxesTrainError(f"n_states must be in 2..60, got {n_states}")
     tick = progress or (lambda _s: None)
     files = sorted(Path(source).glob("*.raw.mcap"))
     if not files:
-        raise MimesisTrainError(f"{source}: no *.raw.mcap recordings (make them with pbdlab "
+        raise BoxesTrainError(f"{source}: no *.raw.mcap recordings (make them with pbdlab "
                                 f"collect boxes)")
     t0 = time.perf_counter()
     motions = [read_motion(f) for f in files]
@@ -164,7 +166,7 @@ def train_mimesis(source: Path, out: Path, *, n_states: int | None = THESIS_STAT
     for m in motions:
         by_primitive.setdefault(m.primitive, []).append(m)
     if len(by_primitive) < 2:
-        raise MimesisTrainError(f"{source}: demonstrations of {len(by_primitive)} primitive(s) "
+        raise BoxesTrainError(f"{source}: demonstrations of {len(by_primitive)} primitive(s) "
                                 f"({', '.join(by_primitive)}); a proto-symbol space needs 2")
     tick(f"read {len(motions)} demonstrations of {', '.join(by_primitive)} in {read_s:.1f} s")
     with threadpool_limits(1):
@@ -214,17 +216,17 @@ def train_mimesis(source: Path, out: Path, *, n_states: int | None = THESIS_STAT
                            "cutoffs_hz": list(CUTOFFS_HZ), "angles": list(ANGLE_NAMES)},
             "primitives": names, "labels": labels,
             "metrics": {k: report[k] for k in ("n_states", "stress", "stress1", "fit_s")}}
-    write_artifact(Path(out), kind=MIMESIS_KIND, version=MIMESIS_VERSION, arrays=arrays,
+    write_artifact(Path(out), kind=BOXES_KIND, version=BOXES_VERSION, arrays=arrays,
                    info=info,
                    extra_files={"report.json": (json.dumps(report, indent=1) + "\n").encode()})
     tick(f"wrote {out}")
     return report
 
 
-def load_mimesis(folder: Path) -> MimesisModel:
+def load_boxes_model(folder: Path) -> BoxesModel:
     """Load a mimesis model folder; the proto-symbol space is rebuilt from its HMMs and
     checked against the stored points."""
-    art = read_artifact(Path(folder), kind=MIMESIS_KIND, version=MIMESIS_VERSION)
+    art = read_artifact(Path(folder), kind=BOXES_KIND, version=BOXES_VERSION)
     names = list(art.manifest.get("primitives", []))
     labels = dict(art.manifest.get("labels", {}))
     try:
@@ -241,4 +243,4 @@ def load_mimesis(folder: Path) -> MimesisModel:
         raise ArtifactError(f"{Path(folder)}: the proto-symbol space rebuilt from the HMMs "
                             f"differs from the stored one")
     rate = float(art.manifest.get("parameters", {}).get("rate_hz", RATE_HZ))
-    return MimesisModel(Path(folder), art.manifest, hmms, labels, space, rate)
+    return BoxesModel(Path(folder), art.manifest, hmms, labels, space, rate)

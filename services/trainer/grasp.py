@@ -56,7 +56,7 @@ def train_grasp(data: Path, out: Path, *, seed: int = 0, n_components: int | Non
     (Eqs. 3.13–3.17; the thesis' 1).
     """
     if not sigma > 0:
-        raise PbdlabError(f"--sigma must be > 0, got {sigma}")
+        raise PbdlabError(f"sigma must be > 0, got {sigma}")
     from services.sim.grasp.data import read_dataset
 
     tick = progress or (lambda _s: None)

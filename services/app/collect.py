@@ -13,9 +13,9 @@ from pathlib import Path
 from typing import Any
 
 from mcap.reader import make_reader
-from tqdm import tqdm
 
 from learning.errors import PbdlabError
+from services.app.progress import Progress, silent
 from services.sim.bottle.demonstration import TRAINING_SETUPS
 from services.sim.setups import check_setup
 from services.sim.setups import make_demonstration as make_world
@@ -139,16 +139,16 @@ def read_stats(path: Path) -> dict[str, Any]:
     raise CollectError(f"{path} has no recording_stats record (recorder did not finish)")
 
 
-def collect_dataset(cfg: CollectConfig) -> CollectResult:
-    """Collect ``cfg.setups`` × trials, bottle setups or box tasks (one raw file per trial),
-    with a progress bar."""
+def collect_dataset(cfg: CollectConfig, progress: Progress = silent) -> CollectResult:
+    """Collect ``cfg.setups`` × trials, bottle setups or box tasks (one raw file per trial);
+    ``progress`` hears of each trial as it starts."""
     for s in cfg.setups:
         try:
             check_setup(s)
         except ValueError as exc:
             raise CollectError(str(exc)) from None
     if cfg.trials < 1:
-        raise CollectError(f"--trials must be at least 1, got {cfg.trials}")
+        raise CollectError(f"trials must be at least 1, got {cfg.trials}")
     try:
         cfg.out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -157,10 +157,9 @@ def collect_dataset(cfg: CollectConfig) -> CollectResult:
                                                       cfg.first_trial + cfg.trials)]
     result = CollectResult()
     t0 = time.monotonic()
-    with tqdm(jobs, desc="collect", unit="trial", file=sys.stderr,
-              disable=len(jobs) < 2) as bar:
-        for setup, trial in bar:
-            bar.set_postfix_str(f"{setup}_t{trial}")
-            result.trials.append(collect_trial(cfg, setup, trial))
+    for done, (setup, trial) in enumerate(jobs):
+        progress(f"{setup}_t{trial}", done, len(jobs))
+        result.trials.append(collect_trial(cfg, setup, trial))
+    progress("collected", len(jobs), len(jobs))
     result.wall_s = time.monotonic() - t0
     return result

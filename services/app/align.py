@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 import os
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,6 +21,7 @@ from learning.errors import PbdlabError
 from recorder.align import AlignParams, align
 from recorder.aligned_io import write_aligned
 from recorder.reading import read_recording
+from services.app.progress import Progress, silent
 
 INDEX_NAME = "index.json"
 RAW_SUFFIX = ".raw.mcap"
@@ -126,10 +127,9 @@ def _job(args: tuple[Path, Path, Path, AlignParams]) -> FileResult:
 
 
 def align_dataset(folder: Path, out: Path, params: AlignParams | None = None, *,
-                  jobs: int = 1, progress: Callable[[Iterator[FileResult], int],
-                                                    Iterator[FileResult]] | None = None
-                  ) -> DatasetResult:
-    """Align every raw file of ``folder`` into ``out`` and write ``out/index.json``."""
+                  jobs: int = 1, progress: Progress = silent) -> DatasetResult:
+    """Align every raw file of ``folder`` into ``out`` and write ``out/index.json``;
+    ``progress`` gets each file's result line as it is done."""
     files = raw_files(folder)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -139,13 +139,19 @@ def align_dataset(folder: Path, out: Path, params: AlignParams | None = None, *,
     work = [(f, out / f"{session_name(f)}.aligned.mcap", out / f"{session_name(f)}.alignment.json",
              params) for f in files]
     result = DatasetResult(out / INDEX_NAME)
+
+    def collect(it: Iterator[FileResult]) -> list[FileResult]:
+        done = []
+        for r in it:
+            done.append(r)
+            progress(r.line(), len(done), len(work))
+        return done
+
     if jobs > 1 and len(work) > 1:
         with ProcessPoolExecutor(max_workers=min(jobs, len(work))) as pool:
-            it: Iterator[FileResult] = pool.map(_job, work)
-            result.files = list(progress(it, len(work)) if progress else it)
+            result.files = collect(pool.map(_job, work))
     else:
-        it = (align_file(*w) for w in work)
-        result.files = list(progress(it, len(work)) if progress else it)
+        result.files = collect(align_file(*w) for w in work)
     _write_json(result.index, _index(folder, result))
     return result
 

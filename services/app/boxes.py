@@ -1,4 +1,5 @@
-"""What the ``pbdlab mimesis`` commands and ``pbdlab run boxes`` do, apart from argparse.
+"""The boxes skill (thesis ch. 5): train, generate, recognize, correct in words, measure
+effects, infer a mixture, lift a box.
 
 Mixtures are written ``small=0.3,big=0.7``; every primitive not named gets 0. A generated
 motion is the 8 arm angles (rad) at the model's rate (30 Hz), written as CSV with a ``t_s``
@@ -9,9 +10,9 @@ box length, or the box centre height above the ground, that the robot lifted).
 from __future__ import annotations
 
 import io
+import json
 import math
 import warnings
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -21,8 +22,11 @@ import numpy as np
 from learning.arm_angles import ANGLE_NAMES
 from learning.effects import EffectTable, LinearEffect, parse_effects_csv
 from learning.errors import PbdlabError
-from learning.mimesis import LeftToRightHMM, MimesisExtrapolationWarning, generate, mix
-from services.trainer.boxes import MimesisModel, fit_hmm, read_motion
+from learning.generation import generate
+from learning.hmm import LeftToRightHMM
+from learning.mixing import MimesisExtrapolationWarning, mix
+from services.app.progress import Progress, silent
+from services.trainer.boxes import BoxesModel, fit_hmm, read_motion
 
 __all__ = ["EFFECT_COEFFICIENTS", "Generated", "effect_kind", "generate_motion", "measure_effects",
            "motion_csv", "parse_mix", "recognize_file"]
@@ -34,7 +38,7 @@ SIZE_PRIMITIVES = ("small", "big")
 HEIGHT_PRIMITIVES = ("low", "high")
 
 
-class MimesisCommandError(PbdlabError):
+class BoxesRequestError(PbdlabError):
     """A mixture, primitive or effects request that cannot be carried out."""
 
 
@@ -49,22 +53,22 @@ def parse_mix(text: str, primitives: list[str]) -> dict[str, float]:
         name, eq, value = part.partition("=")
         name = name.strip()
         if not eq:
-            raise MimesisCommandError(f"mixture {text!r}: {part!r} is not name=coefficient")
+            raise BoxesRequestError(f"mixture {text!r}: {part!r} is not name=coefficient")
         if name not in out:
-            raise MimesisCommandError(f"mixture {text!r}: unknown primitive {name!r}; this "
+            raise BoxesRequestError(f"mixture {text!r}: unknown primitive {name!r}; this "
                                       f"model has {', '.join(primitives)}")
         if name in seen:
-            raise MimesisCommandError(f"mixture {text!r}: {name} given twice")
+            raise BoxesRequestError(f"mixture {text!r}: {name} given twice")
         try:
             out[name] = float(value)
         except ValueError:
-            raise MimesisCommandError(f"mixture {text!r}: {value!r} for {name} is not a "
+            raise BoxesRequestError(f"mixture {text!r}: {value!r} for {name} is not a "
                                       f"number") from None
         if not math.isfinite(out[name]):
-            raise MimesisCommandError(f"mixture {text!r}: {name}={value} is not finite")
+            raise BoxesRequestError(f"mixture {text!r}: {name}={value} is not finite")
         seen.add(name)
     if not seen:
-        raise MimesisCommandError(f"mixture {text!r}: expected name=coefficient pairs, e.g. "
+        raise BoxesRequestError(f"mixture {text!r}: expected name=coefficient pairs, e.g. "
                                   f"{primitives[0]}=0.5,{primitives[-1]}=0.5")
     return out
 
@@ -79,7 +83,7 @@ class Generated:
     extrapolated: bool
 
 
-def mixed_hmm(model: MimesisModel, coefficients: dict[str, float], *,
+def mixed_hmm(model: BoxesModel, coefficients: dict[str, float], *,
               allow_extrapolation: bool = False) -> tuple[LeftToRightHMM, bool]:
     """The interpolated (or extrapolated) HMM of a mixture, Eqs. 5.5–5.11."""
     names = [n for n, c in coefficients.items() if c != 0.0] or list(coefficients)
@@ -91,7 +95,7 @@ def mixed_hmm(model: MimesisModel, coefficients: dict[str, float], *,
     return hmm, extrapolated
 
 
-def generate_motion(model: MimesisModel, coefficients: dict[str, float], *, seed: int = 0,
+def generate_motion(model: BoxesModel, coefficients: dict[str, float], *, seed: int = 0,
                     allow_extrapolation: bool = False) -> Generated:
     """A motion for the mixture, by repeated sampling and time-normalised averaging (Eq. 5.12)."""
     hmm, extrapolated = mixed_hmm(model, coefficients, allow_extrapolation=allow_extrapolation)
@@ -108,13 +112,13 @@ def motion_csv(g: Generated) -> str:
     return out.getvalue()
 
 
-def recognize_file(model: MimesisModel, path: Path) -> dict[str, Any]:
+def recognize_file(model: BoxesModel, path: Path) -> dict[str, Any]:
     """Place an unseen recording in the proto-symbol space and name it (§5.2.2)."""
     motion = read_motion(path)
     n_states = int(model.manifest["parameters"]["n_states"])
     seqs = motion.versions
     if min(len(s) for s in seqs) < 2 * n_states:
-        raise MimesisCommandError(f"{path}: {min(len(s) for s in seqs)} frames of movement, "
+        raise BoxesRequestError(f"{path}: {min(len(s) for s in seqs)} frames of movement, "
                                   f"too short for {n_states} states")
     hmm = fit_hmm(seqs, n_states, 0)
     rec = model.space.recognize(hmm)
@@ -131,23 +135,22 @@ def effect_kind(pair: tuple[str, str]) -> str:
         return "size"
     if set(pair) == set(HEIGHT_PRIMITIVES):
         return "height"
-    raise MimesisCommandError(f"pair {','.join(pair)}: say which effect to measure "
-                              f"(--effect size or height)")
+    raise BoxesRequestError(f"pair {','.join(pair)}: say which effect to measure "
+                              f"(effect: size or height)")
 
 
-def measure_effects(model: MimesisModel, pair: tuple[str, str], kind: str, *, seed: int = 0,
-                    progress: Callable[[str], None] | None = None
-                    ) -> tuple[EffectTable, list[dict[str, Any]]]:
+def measure_effects(model: BoxesModel, pair: tuple[str, str], kind: str, *, seed: int = 0,
+                    progress: Progress = silent) -> tuple[EffectTable, list[dict[str, Any]]]:
     """Tables 5.1 / 5.3: for each coefficient of ``EFFECT_COEFFICIENTS`` the motion mixing
     pair[0] (c) and pair[1] (1 − c) is generated and executed against boxes of nearby sizes
     (or heights) until the range it lifts is found; the effect is its centre, cm."""
     from learning.arm_kinematics import grasp_estimate
     from services.app.box_effects import find_lifted_height, find_lifted_size
 
-    tick = progress or (lambda _s: None)
+    tick = progress
     for name in pair:
         if name not in model.hmms:
-            raise MimesisCommandError(f"unknown primitive {name!r}; this model has "
+            raise BoxesRequestError(f"unknown primitive {name!r}; this model has "
                                       f"{', '.join(model.primitives)}")
     effects, details = [], []
     for c in EFFECT_COEFFICIENTS:
@@ -179,7 +182,7 @@ def read_effects(path: Path) -> EffectTable:
     try:
         text = Path(path).read_text()
     except OSError as exc:
-        raise MimesisCommandError(f"{path}: cannot read ({exc.strerror})") from None
+        raise BoxesRequestError(f"{path}: cannot read ({exc.strerror})") from None
     return parse_effects_csv(text, str(path))
 
 
@@ -190,7 +193,7 @@ def infer(table: EffectTable, target: float, *, allow_extrapolation: bool = Fals
     return reg.coefficients(target, allow_extrapolation=allow_extrapolation), reg
 
 
-def lift_box(model: MimesisModel, table: EffectTable, kind: str, value_m: float, *,
+def lift_box(model: BoxesModel, table: EffectTable, kind: str, value_m: float, *,
              seed: int = 0, allow_extrapolation: bool = False,
              rrd: Path | None = None) -> dict[str, Any]:
     """Tables 5.2 / 5.4: the mixture for a box of length (or centre height) ``value_m``
@@ -202,7 +205,7 @@ def lift_box(model: MimesisModel, table: EffectTable, kind: str, value_m: float,
     coeffs = dict.fromkeys(model.primitives, 0.0)
     for name, c in coeffs_pair.items():
         if name not in coeffs:
-            raise MimesisCommandError(f"the effects table names {name!r}; this model has "
+            raise BoxesRequestError(f"the effects table names {name!r}; this model has "
                                       f"{', '.join(model.primitives)}")
         coeffs[name] = c
     g = generate_motion(model, coeffs, seed=seed, allow_extrapolation=allow_extrapolation)
@@ -228,3 +231,88 @@ def lift_box(model: MimesisModel, table: EffectTable, kind: str, value_m: float,
             "success": bool(run.success), "failure": run.failure,
             "lifted_m": float(run.lifted_m), "slip_m": float(run.slip_m),
             "extrapolated": g.extrapolated, "frames": len(g.t_s)}
+
+
+EFFECT_FILES = {"size": "size.csv", "height": "height.csv"}
+
+
+def write_text(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` atomically (a temporary file renamed over it)."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.tmp")
+        tmp.write_text(text)
+        tmp.replace(path)
+    except OSError as exc:
+        raise BoxesRequestError(f"{path}: cannot write ({exc.strerror})") from None
+
+
+@dataclass(frozen=True)
+class TrainBoxesRequest:
+    source: Path  # folder of raw box recordings (pbdlab collect boxes)
+    out: Path
+    n_states: int | None = 10  # None: the cross-validated choice
+    cross_validate: bool = True
+    seed: int = 0
+
+
+def train_boxes(req: TrainBoxesRequest, progress: Progress = silent) -> dict[str, Any]:
+    """One left-to-right HMM per primitive and the proto-symbol space; the report."""
+    from services.trainer.boxes import train_boxes as read_fit_write
+
+    return read_fit_write(req.source, req.out, n_states=req.n_states, seed=req.seed,
+                          cross_validate=req.cross_validate, progress=progress)
+
+
+def pair_of(text: str) -> tuple[str, str]:
+    """``small,big`` → ("small", "big"); two different names."""
+    parts = [p.strip() for p in text.split(",") if p.strip()]
+    if len(parts) != 2 or parts[0] == parts[1]:
+        raise BoxesRequestError(f"pair must name two different primitives, e.g. small,big; "
+                                f"got {text!r}")
+    return parts[0], parts[1]
+
+
+def keep_effects(model: BoxesModel, pair: tuple[str, str], kind: str, *, seed: int = 0,
+                 progress: Progress = silent) -> tuple[EffectTable, Path]:
+    """Measure the effects table and keep it, with every trial, in ``MODEL/effects/``."""
+    table, details = measure_effects(model, pair, kind, seed=seed, progress=progress)
+    cache = Path(model.folder) / "effects" / EFFECT_FILES[kind]
+    write_text(cache, table.to_csv())
+    write_text(cache.with_suffix(".json"), json.dumps(details, indent=1) + "\n")
+    return table, cache
+
+
+@dataclass(frozen=True)
+class LiftBoxRequest:
+    model: Path
+    kind: str  # "size" (box length between the hands) or "height" (box centre above ground)
+    value_m: float
+    effects: Path | None = None  # default MODEL/effects/<kind>.csv, measured if missing
+    allow_extrapolation: bool = False
+    seed: int = 0
+    rrd: Path | None = None
+
+
+def lift(req: LiftBoxRequest, store: Any = None, progress: Progress = silent
+         ) -> dict[str, Any]:
+    """Tables 5.2 / 5.4 end to end: the effects table (measured now if none is kept), the
+    mixture for the box, its motion, executed on the two-arm robot."""
+    from services.app.store import DEFAULT_STORE
+
+    if req.kind not in EFFECT_FILES:
+        raise BoxesRequestError(f"kind must be size or height, got {req.kind!r}")
+    if not (isinstance(req.value_m, int | float) and math.isfinite(req.value_m)
+            and 0 < req.value_m < 5):
+        raise BoxesRequestError(f"{req.kind} must be a length in (0, 5) m, got {req.value_m!r}")
+    model = (store or DEFAULT_STORE).load(req.model, "boxes")
+    path = req.effects or Path(req.model) / "effects" / EFFECT_FILES[req.kind]
+    if Path(path).is_file():
+        table = read_effects(path)
+    else:
+        pair = SIZE_PRIMITIVES if req.kind == "size" else HEIGHT_PRIMITIVES
+        progress(f"no effects table at {path}: measuring it now ({','.join(pair)})")
+        table, _ = keep_effects(model, pair, req.kind, seed=req.seed, progress=progress)
+        write_text(Path(path), table.to_csv())
+    return lift_box(model, table, req.kind, float(req.value_m), seed=req.seed,
+                    allow_extrapolation=req.allow_extrapolation, rrd=req.rrd)

@@ -1,0 +1,265 @@
+"""The grasp skill (thesis ch. 3): generate grasps, train a model, plan, bench.
+
+Poses are in the object frame: position m, quaternion (w, x, y, z). A planner is either a
+familiar object's model (:class:`learning.grasp.GraspModel`) or primitive models combined
+for a compound object (:class:`learning.superquadric.CompoundGraspModel`, Eqs. 3.29–3.32);
+both answer ``plan(q)`` and ``plan_batch(Q)``.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from learning.errors import ParameterError, PbdlabError
+from services.app.progress import Progress, silent
+from services.app.store import DEFAULT_STORE, ModelStore
+
+__all__ = ["BenchGraspRequest", "CompoundPlanner", "GenerateGraspsRequest", "GeneratedGrasps",
+           "PlanGraspRequest", "PlannedGrasp", "TrainGraspRequest", "TrainedGrasp",
+           "bench_grasps", "compound_planner", "generate_grasps", "object_spec", "plan_grasp",
+           "train_grasp"]
+
+
+def _positive(name: str, value: float) -> None:
+    if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+        raise ParameterError(f"{name} must be a positive number, got {value!r}")
+
+
+def object_spec(*, name: str | None = None, superquadric: tuple[float, ...] | None = None,
+                compound: str | None = None) -> Any:
+    """The object to grasp: a catalogue name, a superquadric (a1, a2, a3 m; e1, e2), or a
+    compound object (a catalogue name or a JSON file of placed primitives)."""
+    from services.sim.grasp.catalogue import COMPOUNDS, compound_path
+    from services.sim.grasp.catalogue import object_spec as catalogue_spec
+    from services.sim.grasp.world import ObjectSpec, compound_spec
+
+    try:
+        if name is not None:
+            return catalogue_spec(name)
+        if superquadric is not None:
+            v = [float(x) for x in superquadric]
+            if len(v) != 5 or not all(math.isfinite(x) and x > 0 for x in v):
+                raise ParameterError(f"superquadric {superquadric!r}: expected five positive "
+                                     f"numbers a1,a2,a3,e1,e2")
+            return ObjectSpec("superquadric", tuple(v[:3]), exponents=(v[3], v[4]))
+        if compound is not None:
+            path = compound_path(compound) if compound in COMPOUNDS else Path(compound)
+            return compound_spec(path)
+    except PbdlabError:
+        raise
+    except (ValueError, OSError) as exc:
+        raise ParameterError(str(exc)) from None
+    raise ParameterError("object: give a name, a superquadric or a compound")
+
+
+@dataclass(frozen=True)
+class GenerateGraspsRequest:
+    spec: Any  # services.sim.grasp.world.ObjectSpec, from object_spec()
+    out: Path
+    n: int = 20000
+    seed: int = 0
+    jobs: int = 2
+
+
+@dataclass(frozen=True)
+class GeneratedGrasps:
+    name: str
+    out: Path
+    kept: int
+    tried: int
+    in_collision: int
+    elapsed_s: float
+    kept_per_s: float
+
+
+def generate_grasps(req: GenerateGraspsRequest, progress: Progress = silent) -> GeneratedGrasps:
+    """§3.2.1: hand poses on a lattice, kept when force-closure and not in collision."""
+    from services.sim.grasp.data import generate, write_dataset
+
+    if not (isinstance(req.n, int) and req.n >= 1):
+        raise ParameterError(f"n must be at least 1 candidate pose, got {req.n!r}")
+    ds = generate(req.spec, req.n, seed=req.seed, jobs=max(1, req.jobs),
+                  progress=lambda done, total: progress("poses", done, total))
+    write_dataset(req.out, ds)
+    return GeneratedGrasps(ds.spec.name, req.out, ds.n_kept, ds.n_tried, ds.n_collision,
+                           ds.elapsed_s, ds.kept_per_s)
+
+
+@dataclass(frozen=True)
+class TrainGraspRequest:
+    data: Path
+    out: Path
+    n_components: int | None = None  # None: BIC over 1..40
+    sigma: float = 1.0  # membership cut-off that planning projects onto, standard deviations
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class TrainedGrasp:
+    out: Path
+    report: dict[str, Any]
+
+
+def train_grasp(req: TrainGraspRequest, progress: Progress = silent) -> TrainedGrasp:
+    from services.trainer.grasp import train_grasp as fit_and_write
+
+    if req.n_components is not None and not (isinstance(req.n_components, int)
+                                             and req.n_components >= 1):
+        raise ParameterError(f"n_components must be at least 1, got {req.n_components!r}")
+    _positive("sigma", req.sigma)
+    report = fit_and_write(req.data, req.out, seed=req.seed, n_components=req.n_components,
+                           sigma=req.sigma, progress=progress)
+    return TrainedGrasp(req.out, report)
+
+
+@dataclass(frozen=True)
+class CompoundPlanner:
+    planner: Any  # CompoundGraspModel
+    object_path: Path
+    primitives: int
+
+
+def compound_planner(object_path: Path, primitives: Path,
+                     store: ModelStore = DEFAULT_STORE) -> CompoundPlanner:
+    """Primitive models from ``primitives/<name>/`` combined for the compound object in
+    ``object_path`` (Eq. 3.29); no retraining."""
+    from learning.compound_grasp import CompoundGraspModel
+    from learning.superquadric import parse_compound
+
+    try:
+        prims = parse_compound(json.loads(Path(object_path).read_text()))
+    except OSError as exc:
+        raise ParameterError(f"{object_path}: {exc.strerror or exc}") from None
+    except ValueError as exc:
+        raise ParameterError(f"{object_path}: {exc}") from None
+    models = {}
+    for name in sorted({p.name for p in prims}):
+        folder = Path(primitives) / name
+        if not folder.is_dir():
+            raise ParameterError(f"{folder}: no model for primitive {name!r} (train one with "
+                                 f"pbdlab train grasp)")
+        models[name] = store.load(folder, "grasp").model
+    return CompoundPlanner(CompoundGraspModel().fit(prims, models), Path(object_path), len(prims))
+
+
+@dataclass(frozen=True)
+class PlanGraspRequest:
+    """A starting pose and either a model folder or a compound object with its primitives."""
+
+    position_m: tuple[float, float, float]
+    quaternion_wxyz: tuple[float, float, float, float]
+    model: Path | None = None
+    object_path: Path | None = None
+    primitives: Path | None = None
+
+
+@dataclass(frozen=True)
+class PlannedGrasp:
+    position_m: list[float]
+    quaternion_wxyz: list[float]
+    finger_joints_rad: list[float]
+    finger_joint_names: list[str]
+    membership: float
+    projected: bool
+    component: int
+    mahalanobis: float
+    plan_us: float
+    source: dict[str, Any] = field(default_factory=dict)  # model, or object and primitives
+
+    def to_json(self) -> dict[str, Any]:
+        out = {k: v for k, v in self.__dict__.items() if k != "source"}
+        out.update(self.source)
+        return out
+
+
+def _pose(req: PlanGraspRequest) -> np.ndarray:
+    from learning.grasp import pose_to_q
+
+    p = np.asarray(req.position_m, dtype=float)
+    q = np.asarray(req.quaternion_wxyz, dtype=float)
+    if p.shape != (3,) or q.shape != (4,):
+        raise ParameterError(f"pose: expected 3 position and 4 quaternion numbers, got "
+                             f"{p.size} and {q.size}")
+    if not (np.isfinite(p).all() and np.isfinite(q).all()):
+        raise ParameterError(f"pose {p.tolist() + q.tolist()}: not finite")
+    norm = float(np.linalg.norm(q))
+    if norm < 1e-6:
+        raise ParameterError(f"pose: quaternion of norm {norm:.1e} has no orientation")
+    return np.asarray(pose_to_q(p, q / norm))
+
+
+def plan_grasp(req: PlanGraspRequest, store: ModelStore = DEFAULT_STORE) -> PlannedGrasp:
+    """§3.2.3 / §3.4.2: the grasp nearest the starting pose, in closed form; the time is of
+    a warm call (the first pays for imports and caches)."""
+    if (req.model is None) == (req.object_path is None):
+        raise ParameterError("plan: give either model or object_path (with primitives)")
+    q = _pose(req)
+    planner: Any
+    if req.model is not None:
+        planner = store.load(req.model, "grasp").model
+        source: dict[str, Any] = {"model": str(req.model)}
+    else:
+        if req.primitives is None:
+            raise ParameterError("object_path needs primitives: a folder of one model folder "
+                                 "per primitive")
+        assert req.object_path is not None
+        built = compound_planner(req.object_path, req.primitives, store)
+        planner = built.planner
+        source = {"object": str(req.object_path), "primitives": built.primitives}
+    planner.plan(q)
+    t0 = time.perf_counter_ns()
+    plan = planner.plan(q)
+    elapsed_us = (time.perf_counter_ns() - t0) / 1e3
+    if hasattr(plan, "primitive"):  # a compound plan says which primitive and its weight
+        source.update(primitive=int(plan.primitive), l=float(plan.l),
+                      feasible=bool(plan.feasible))
+    return PlannedGrasp(plan.position.tolist(), plan.quaternion_wxyz.tolist(),
+                        plan.theta.tolist(),
+                        ["spread", "flex1", "flex2", "flex3"][: len(plan.theta)],
+                        float(plan.membership), bool(plan.projected), int(plan.component),
+                        float(plan.mahalanobis), elapsed_us, source)
+
+
+@dataclass(frozen=True)
+class BenchGraspRequest:
+    model: Path
+    queries: int = 3000
+    seed: int = 0
+    jobs: int = 2
+    lift: bool = True
+    sigma: float | None = None  # None: the model's own cut-off
+    approach_cm: float = 0.0  # guarded approach, at most this far back along the approach axis
+
+
+def bench_grasps(req: BenchGraspRequest, store: ModelStore = DEFAULT_STORE) -> dict[str, Any]:
+    """The row of Table 3.1: random starting poses planned and executed in pybullet."""
+    from services.sim.grasp.execute import bench_plans
+    from services.sim.grasp.world import GraspWorldConfig, ObjectSpec
+
+    if not (isinstance(req.queries, int) and req.queries >= 1):
+        raise ParameterError(f"queries must be at least 1, got {req.queries!r}")
+    if req.sigma is not None:
+        _positive("sigma", req.sigma)
+    if not (math.isfinite(req.approach_cm) and 0.0 <= req.approach_cm <= 20.0):
+        raise ParameterError(f"approach_cm must be in [0, 20], got {req.approach_cm!r}")
+    loaded = store.load(req.model, "grasp")
+    model = loaded.model
+    if req.sigma is not None:  # a copy: the cached model keeps its own cut-off
+        model = copy.copy(model)
+        model.sigma = req.sigma
+    metrics = loaded.manifest.get("metrics", {})
+    row = bench_plans(ObjectSpec.from_dict(loaded.object_spec), model, req.queries,
+                      seed=req.seed, jobs=max(1, req.jobs), lift=req.lift,
+                      training_size=metrics.get("training_size"),
+                      training_epsilon_mean=metrics.get("training_quality_mean"),
+                      config=GraspWorldConfig(approach_m=req.approach_cm / 100.0))
+    row["sigma"] = float(model.sigma)
+    return row

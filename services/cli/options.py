@@ -1,0 +1,98 @@
+"""Options that several commands share, declared once, and the value types they parse."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+from collections.abc import Callable
+from pathlib import Path
+
+from services.transport import TransportConfig
+
+DEFAULT_JOBS = min(2, os.cpu_count() or 1)
+
+
+def number(lo: float | None = None, hi: float | None = None, *, integer: bool = False,
+           lo_open: bool = False) -> Callable[[str], float]:
+    """An argparse type: a finite number (an int with ``integer``) within [lo, hi]."""
+    def parse(text: str) -> float:
+        try:
+            value: float = int(text) if integer else float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"expected {'an integer' if integer else 'a number'}, got {text!r}") from None
+        if not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+        low_bad = lo is not None and (value <= lo if lo_open else value < lo)
+        if low_bad or (hi is not None and value > hi):
+            left = "(" if lo_open else "["
+            raise argparse.ArgumentTypeError(
+                f"{text} is outside {left}{'-inf' if lo is None else f'{lo:g}'}, "
+                f"{'inf' if hi is None else f'{hi:g}'}]")
+        return value
+    parse.__name__ = "integer" if integer else "number"
+    return parse
+
+
+positive_int = number(1, integer=True)
+
+
+def speed(text: str) -> float:
+    """World seconds per wall second; ``max`` (or 0) as fast as the link takes."""
+    if text in ("max", "0"):
+        return 0.0
+    value = number(0, lo_open=True)(text)
+    return value
+
+
+def add_seed(p: argparse.ArgumentParser, what: str = "simulator") -> None:
+    p.add_argument("--seed", type=number(0, integer=True), default=0,
+                   help=f"{what} seed (default 0)")
+
+
+def add_json(p: argparse.ArgumentParser, what: str = "the result") -> None:
+    p.add_argument("--json", action="store_true", help=f"print {what} as one JSON object")
+
+
+def add_jobs(p: argparse.ArgumentParser, what: str = "worker processes") -> None:
+    p.add_argument("--jobs", type=positive_int, default=DEFAULT_JOBS,
+                   help=f"{what} (default: up to 2)")
+
+
+def add_speed(p: argparse.ArgumentParser, default: float = 1.0) -> None:
+    p.add_argument("--speed", type=speed, default=default,
+                   help="world seconds per wall second; 'max' or 0 = as fast as possible "
+                        f"(default {'max' if default == 0 else f'{default:g}, real time'})")
+
+
+def add_transport(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("zenoh")
+    g.add_argument("--connect", action="append", default=[], metavar="E",
+                   help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable); "
+                        "default tcp/127.0.0.1:7447 when neither --connect nor --listen is given")
+    g.add_argument("--listen", action="append", default=[], metavar="E",
+                   help="endpoint to listen on (repeatable); default an ephemeral loopback port")
+    g.add_argument("--zenoh-config", type=Path, metavar="FILE",
+                   help="zenoh JSON5 config file; --connect/--listen override its endpoints")
+
+
+def transport(args: argparse.Namespace) -> TransportConfig:
+    return TransportConfig(tuple(args.connect), tuple(args.listen), args.zenoh_config)
+
+
+def setup_names(text: str) -> tuple[str, ...]:
+    """Comma-separated setup names, each checked (bottle setups or box tasks)."""
+    from services.sim.setups import check_setup
+
+    try:
+        return tuple(check_setup(s.strip()) for s in text.split(",") if s.strip())
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def one_setup(text: str) -> str:
+    names = setup_names(text)
+    if len(names) != 1:
+        raise argparse.ArgumentTypeError(f"expected one setup, got {text!r}")
+    return names[0]
