@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 import time
 import warnings
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -23,11 +23,14 @@ from sklearn.model_selection import GroupKFold, KFold
 from learning.base import check_rows, require_arrays
 from learning.errors import ParameterError
 from learning.gmm import _fit_sklearn, _scaler
+from learning.hmm import LeftToRightHMM, MimesisError, MimesisWarning, check_sequences
 
 __all__ = [
     "DEFAULT_CANDIDATES",
     "Selection",
+    "StateSelection",
     "select_n_components",
+    "select_n_states",
 ]
 
 DEFAULT_CANDIDATES: tuple[int, ...] = (1, 2, 3, 4, 6, 8, 10, 12, 15, 20, 25, 30, 40)
@@ -180,3 +183,91 @@ def select_n_components(
     agrees = bool(cv_mean[i_bic] >= cv_mean[i_cv] - cv_se[i_cv])
     return Selection(cands, bic, cv_mean, cv_se, int(cands[i_bic]), int(cands[i_cv]), agrees,
                      stride, len(Xs), n_folds, grouped, time.perf_counter() - t0)
+
+
+@dataclass(frozen=True)
+class StateSelection:
+    """Held-out likelihood per number of states, as :func:`select_n_states` returns it.
+
+    Attributes
+    ----------
+    candidates : ndarray of int (C,)
+    cv_mean : ndarray (C,)
+        Mean over folds of the held-out log-likelihood per frame (natural log); NaN where a
+        candidate could not be fitted (too many states for the sequences).
+    cv_se : ndarray (C,)
+        Its standard error over folds.
+    chosen : int
+        The smallest candidate within one standard error of the best (the one-SE rule).
+    best : int
+        The candidate with the highest ``cv_mean``.
+    n_folds : int
+    """
+
+    candidates: np.ndarray
+    cv_mean: np.ndarray
+    cv_se: np.ndarray
+    chosen: int
+    best: int
+    n_folds: int
+
+
+def select_n_states(
+    sequences: Sequence[np.ndarray],
+    candidates: tuple[int, ...] = (4, 6, 8, 10, 12, 14),
+    folds: int = 5,
+    random_state: int = 0,
+    *,
+    n_iter: int = 50,
+    tol: float = 1e-3,
+    min_covar: float = 1e-4,
+    covariance_type: str = "full",
+) -> StateSelection:
+    """Number of states by k-fold cross-validation over whole sequences.
+
+    Sequences are shuffled (``random_state``) into ``min(folds, n_sequences)`` folds; each
+    candidate is fitted on the other folds and scored on the held-out sequences, as
+    log-likelihood per held-out frame. Rule: the best candidate is the one with the highest
+    mean; the chosen one is the smallest candidate whose mean is within one standard error
+    (of the best's mean over folds) of the best — fewer states are preferred when the data
+    cannot tell them apart (Hastie, Tibshirani & Friedman, §7.10). A candidate that cannot be
+    fitted in some fold (more states than frames, an unreachable state) scores NaN.
+    Convergence and repair warnings of the scan's fits are suppressed.
+    """
+    seqs = check_sequences(sequences, 1)
+    cands = np.asarray(sorted({int(c) for c in candidates}), dtype=int)
+    if len(cands) == 0 or cands[0] < 1:
+        raise MimesisError(f"candidates: expected integers ≥ 1, found {candidates!r}")
+    if len(seqs) < 2 or folds < 2:
+        raise MimesisError(f"expected at least 2 sequences and 2 folds, found {len(seqs)} and "
+                           f"{folds}")
+    n_folds = min(folds, len(seqs))
+    splits = list(KFold(n_folds, shuffle=True, random_state=random_state).split(seqs))
+    scores = np.full((len(cands), n_folds), np.nan)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        warnings.simplefilter("ignore", MimesisWarning)
+        for i, k in enumerate(cands):
+            for j, (train, test) in enumerate(splits):
+                train_seqs = [seqs[t] for t in train]
+                if k > min(len(s) for s in train_seqs):
+                    break
+                try:
+                    hmm = LeftToRightHMM(n_states=int(k), n_iter=n_iter, tol=tol,
+                                         min_covar=min_covar, covariance_type=covariance_type,
+                                         random_state=random_state).fit(train_seqs)
+                except MimesisError:
+                    break
+                frames = sum(len(seqs[t]) for t in test)
+                scores[i, j] = sum(hmm.score(seqs[t]) for t in test) / frames
+    ok = np.isfinite(scores).all(axis=1)
+    if not ok.any():
+        raise MimesisError(f"no candidate in {cands.tolist()} could be fitted; use fewer states")
+    cv_mean = np.where(ok, np.where(ok[:, None], scores, 0.0).mean(axis=1), np.nan)
+    cv_se = np.where(ok, np.std(np.where(ok[:, None], scores, 0.0), axis=1, ddof=1)
+                     / math.sqrt(n_folds), np.nan)
+    i_best = int(np.nanargmax(cv_mean))
+    within = ok & (cv_mean >= cv_mean[i_best] - cv_se[i_best])
+    i_chosen = int(np.flatnonzero(within)[0])
+    return StateSelection(cands, cv_mean, cv_se, int(cands[i_chosen]), int(cands[i_best]),
+                          n_folds)

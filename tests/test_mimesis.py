@@ -9,22 +9,13 @@ import pytest
 from scipy.integrate import quad
 from scipy.stats import norm
 
-from learning.errors import PbdlabError
-from learning.mimesis import (
-    LeftToRightHMM,
-    MimesisError,
-    MimesisExtrapolationWarning,
-    MimesisWarning,
-    ProtoSymbolSpace,
-    bhattacharyya_gaussian,
-    classical_mds,
-    distance_matrix,
-    generate,
-    generate_frames,
-    hmm_distance,
-    mix,
-    select_n_states,
-)
+from learning.errors import ParameterError, PbdlabError
+from learning.generation import generate, generate_frames
+from learning.hmm import LeftToRightHMM, MimesisError, MimesisWarning
+from learning.hmm_distance import bhattacharyya_gaussian, distance_matrix, hmm_distance
+from learning.mixing import MimesisExtrapolationWarning, mix
+from learning.model_selection import select_n_states
+from learning.protosymbols import ProtoSymbolSpace, classical_mds
 
 N_STATES, N_FEATURES = 5, 4
 LABELS = ("small", "big", "low", "high")
@@ -294,6 +285,28 @@ def test_held_out_demonstrations_are_recognised(primitives, space):
 
 
 # ---------------------------------------------------------------------- interpolation
+
+
+def test_space_arrays_round_trip_places_and_recognises_the_same(primitives, space):
+    back = ProtoSymbolSpace.from_arrays(space.to_arrays())
+    assert back.labels_ == space.labels_
+    np.testing.assert_array_equal(back.points_, space.points_)
+    assert back.stress_ == space.stress_ and back.n_iter_ == space.n_iter_
+    held = LeftToRightHMM(n_states=N_STATES).fit(primitives["big"][1])
+    np.testing.assert_allclose(back.place(held), space.place(held), rtol=1e-12)
+    assert back.recognize(held).label == space.recognize(held).label
+
+
+@pytest.mark.parametrize(("params", "message"), [
+    ({"n_states": 0}, r"n_states must be an int in \[1, inf\), got 0"),
+    ({"min_covar": float("nan")}, "min_covar must be a number in .*, got nan"),
+    ({"covariance_type": "spherical"}, "covariance_type must be one of 'diag', 'full'"),
+])
+def test_bad_hyperparameters_name_the_parameter_and_value(truth_and_demos, params, message):
+    with pytest.raises(ParameterError, match=message):
+        LeftToRightHMM(**params).fit(truth_and_demos[2])
+    with pytest.raises(ParameterError, match=r"n_dims must be an int in \[1, inf\), got 0"):
+        ProtoSymbolSpace(n_dims=0).fit([], [])
 
 
 def test_mix_with_one_coefficient_returns_that_hmm(primitives):
