@@ -16,6 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from learning.errors import ParameterError
+
 __all__ = [
     "ClusterResult",
     "Threshold",
@@ -61,11 +63,11 @@ class ClusterResult:
 def _check_matrix(dist: np.ndarray) -> np.ndarray:
     d = np.asarray(dist, dtype=np.float64)
     if d.ndim != 2 or d.shape[0] != d.shape[1]:
-        raise ValueError(f"expected a square distance matrix, found shape {d.shape}")
+        raise ParameterError(f"dist: expected a square distance matrix, found shape {d.shape}")
     if not np.isfinite(d).all():
-        raise ValueError("distance matrix holds non-finite values")
+        raise ParameterError("dist: the distance matrix holds non-finite values")
     if not np.allclose(d, d.T):
-        raise ValueError("distance matrix is not symmetric")
+        raise ParameterError("dist: the distance matrix is not symmetric")
     return d
 
 
@@ -74,11 +76,12 @@ def within_group_threshold(dist: np.ndarray, groups: Sequence[tuple[object, ...]
     """Largest distance between two series with the same group key, times ``1 + margin``.
 
     ``groups[i]`` is series i's key, e.g. ``(setup, cycle)``: the thesis' "same setup and
-    same cycle". Raises ``ValueError`` when no group has two members.
+    same cycle". Raises ``ParameterError`` when no group has two members.
     """
     d = _check_matrix(dist)
     if len(groups) != len(d):
-        raise ValueError(f"{len(groups)} group keys for {len(d)} series")
+        raise ParameterError(f"groups: expected {len(d)} group keys, one per series, found "
+                             f"{len(groups)}")
     best: tuple[float, int, int] | None = None
     by_key: dict[tuple[object, ...], list[int]] = {}
     for i, key in enumerate(groups):
@@ -89,8 +92,8 @@ def within_group_threshold(dist: np.ndarray, groups: Sequence[tuple[object, ...]
                 if best is None or d[i, j] > best[0]:
                     best = (float(d[i, j]), i, j)
     if best is None:
-        raise ValueError("no two series share a group (setup and cycle): the threshold "
-                         "needs repeated trials of at least one setup")
+        raise ParameterError("groups: no two series share a group (setup and cycle); the "
+                             "threshold needs repeated trials of at least one setup")
     largest, i, j = best
     return Threshold(largest * (1.0 + margin), largest, margin, (i, j), tuple(groups[i]))
 

@@ -23,16 +23,20 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 from dtaidistance import dtw_cc
 
+from learning.errors import ParameterError
+
 __all__ = ["distance_matrix", "dtw_average", "normalise", "pair_distances"]
 
 
 def _as_series(x: np.ndarray, name: str) -> np.ndarray:
     a = np.ascontiguousarray(x, dtype=np.float64)
     if a.ndim != 2 or a.shape[0] < 1 or a.shape[1] < 1:
-        raise ValueError(f"{name}: expected an array (n_samples, n_dims), found shape {a.shape}")
+        raise ParameterError(f"{name}: expected an array (n_samples, n_dims), found shape "
+                             f"{a.shape}")
     if not np.isfinite(a).all():
         row = int(np.flatnonzero(~np.isfinite(a).all(axis=1))[0])
-        raise ValueError(f"{name}: non-finite value at sample {row}; bridge or drop gaps first")
+        raise ParameterError(f"{name}: non-finite value at sample {row}; bridge or drop gaps "
+                             "first")
     return a
 
 
@@ -40,19 +44,20 @@ def normalise(series: Sequence[np.ndarray]) -> tuple[list[np.ndarray], np.ndarra
     """Z-score every dimension over all samples of all ``series`` (each (n_i, d)).
 
     Returns the normalised series, the per-dimension mean (d,) and standard deviation (d,).
-    A dimension that never varies raises ``ValueError`` (it would divide by zero).
+    A dimension that never varies raises ``ParameterError`` (it would divide by zero).
     """
     if len(series) == 0:
-        raise ValueError("no series to normalise")
+        raise ParameterError("series: expected at least one series to normalise, found none")
     arrays = [_as_series(s, f"series {i}") for i, s in enumerate(series)]
     dims = {a.shape[1] for a in arrays}
     if len(dims) != 1:
-        raise ValueError(f"series have different numbers of dimensions: {sorted(dims)}")
+        raise ParameterError(f"series: expected one number of dimensions, found {sorted(dims)}")
     stacked = np.concatenate(arrays)
     mean = stacked.mean(axis=0)
     std = stacked.std(axis=0)
     if np.any(std <= 0.0):
-        raise ValueError(f"dimension(s) {np.flatnonzero(std <= 0.0).tolist()} never vary")
+        raise ParameterError(f"series: dimension(s) {np.flatnonzero(std <= 0.0).tolist()} never "
+                             "vary; drop them")
     return [np.ascontiguousarray((a - mean) / std) for a in arrays], mean, std
 
 
@@ -61,7 +66,8 @@ def dtw_average(a: np.ndarray, b: np.ndarray) -> float:
     a = _as_series(a, "a")
     b = _as_series(b, "b")
     if a.shape[1] != b.shape[1]:
-        raise ValueError(f"dimensions differ: {a.shape[1]} and {b.shape[1]}")
+        raise ParameterError(f"a, b: expected the same number of dimensions, found {a.shape[1]} "
+                             f"and {b.shape[1]}")
     path, total = dtw_cc.warping_path_ndim(a, b, ndim=a.shape[1], include_distance=True,
                                            inner_dist="euclidean")
     return float(total) / len(path)
@@ -97,7 +103,8 @@ def distance_matrix(series: Sequence[np.ndarray], *, jobs: int | None = None) ->
     """
     arrays = [_as_series(s, f"series {i}") for i, s in enumerate(series)]
     if len({a.shape[1] for a in arrays}) > 1:
-        raise ValueError("series have different numbers of dimensions")
+        raise ParameterError(f"series: expected one number of dimensions, found "
+                             f"{sorted({a.shape[1] for a in arrays})}")
     n = len(arrays)
     ii, jj = np.triu_indices(n, 1)
     pairs = list(zip(ii.tolist(), jj.tolist(), strict=True))

@@ -120,7 +120,7 @@ class LinearEffect:
             msg = (f"target {target:g} is outside the measured range {lo:.1f}–{hi:.1f}: it "
                    f"needs {self.names[0]}={c:.2f}, {self.names[1]}={1 - c:.2f}")
             if not allow_extrapolation:
-                raise EffectsError(msg + "; pass --extrapolate to generate it anyway")
+                raise EffectsError(msg + "; set allow_extrapolation to generate it anyway")
             warnings.warn(msg + "; feasibility is not guaranteed (§5.2.3)",
                           ExtrapolationWarning, stacklevel=2)
         else:

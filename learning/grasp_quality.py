@@ -18,6 +18,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
+from learning.errors import ParameterError
+
 __all__ = ["epsilon_quality", "primitive_wrenches"]
 
 _EPS_MIN = 1e-9  # ε below this is treated as the origin lying on the hull boundary
@@ -59,9 +61,10 @@ def primitive_wrenches(
     p = np.asarray(points_m, dtype=float).reshape(-1, 3)
     n = np.asarray(normals, dtype=float).reshape(-1, 3)
     if p.shape != n.shape:
-        raise ValueError(f"expected as many normals as points, found {n.shape} and {p.shape}")
-    if rho_m <= 0.0:
-        raise ValueError(f"expected rho_m > 0, found {rho_m}")
+        raise ParameterError(f"normals: expected as many as points_m, found {n.shape} and "
+                             f"{p.shape}")
+    if not rho_m > 0.0:
+        raise ParameterError(f"rho_m must be > 0, got {rho_m!r}")
     n = n / np.linalg.norm(n, axis=1, keepdims=True)
     c = np.zeros(3) if center_m is None else np.asarray(center_m, dtype=float)
     if mu > 0.0:

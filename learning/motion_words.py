@@ -81,7 +81,7 @@ class Command:
 
 
 def describe(words: Mapping[str, str] = DEFAULT_WORDS) -> str:
-    """The grammar as text, for ``--help`` and error messages."""
+    """The grammar as text, for help texts and error messages."""
     by_target: dict[str, list[str]] = {}
     for word, target in words.items():
         by_target.setdefault(target, []).append(word)

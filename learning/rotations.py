@@ -88,7 +88,7 @@ def o6_to_matrix(o6: Any) -> np.ndarray:
     """Rotation matrices (..., 3, 3) from 6-D orientations (..., 6) by Gram–Schmidt.
 
     b1 = a1/|a1|, b2 = (a2 − (b1·a2) b1)/|…|, b3 = b1 × b2, R = [b1 b2 b3] (columns). A
-    ``ValueError`` names the first row whose a1 is near zero or whose a2 is parallel to a1.
+    ``ParameterError`` names the first row whose a1 is near zero or whose a2 is parallel to a1.
     """
     v = np.asarray(o6, dtype=float)
     if v.shape[-1] != 6:
