@@ -2,12 +2,9 @@
 
 The thesis' DTW distance is "the average distance between the corresponding points": the
 warping path of least total Euclidean point cost, that total divided by the number of matched
-pairs on the path. dtaidistance's ``distance_matrix_fast`` returns a different number (the
-square root of the summed squared costs), so the matrix here is built from dtaidistance's C
-``warping_path_ndim`` with ``inner_dist="euclidean"``: its C dynamic programme gives the path
-of least Euclidean total and the total itself; the path's length divides it. That C call holds
-the GIL, so pairs are shared out over worker processes (measured on 2 cores: about the time of
-``distance_matrix_fast`` on the same series, ``python -m bench.train_mosaic``).
+pairs on the path, built from dtaidistance's C ``warping_path_ndim`` with
+``inner_dist="euclidean"``; pairs are shared out over worker processes (why not
+``distance_matrix_fast``, and how fast: docs/learning.md).
 
 Every dimension is z-scored over the whole dataset first (:func:`normalise`), so that torque
 (N·m), grip force (N) and displacement (rad) weigh alike.

@@ -13,6 +13,9 @@ likelihood vanishes (the footnote to Eq. 4.4: the task is not what was learnt) i
 ``outside`` and stops. All modules' components are stacked into one matrix, so a step is one
 matrix-vector product over quadratic features plus a few reductions.
 
+Module building and the controller stay in one module: they share the row layouts
+(``FORWARD_COLUMNS``, ``INVERSE_COLUMNS``) and read together against §4.2–4.3.
+
 Example
 -------
 >>> from services.sim.bottle.demonstration import make_bottle_demonstration     # doctest: +SKIP

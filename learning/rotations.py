@@ -145,7 +145,7 @@ def matrix_to_quat(r: Any) -> np.ndarray:
 
 def o6_to_quat(v: np.ndarray) -> np.ndarray:
     """Unit quaternion (4,) w, x, y, z, w ≥ 0, of one o6 (6,): Gram–Schmidt and Shepperd in
-    plain floats, for single queries (the array path costs ~20× more per call)."""
+    plain floats, for single queries (a few µs, not ~70 as through the array functions)."""
     a1x, a1y, a1z, a2x, a2y, a2z = (float(c) for c in v)
     n1 = math.sqrt(a1x * a1x + a1y * a1y + a1z * a1z)
     if not n1 > _EPS_NORM:

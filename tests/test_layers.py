@@ -1,0 +1,46 @@
+"""learning/ is the bottom layer: none of its modules imports another package of ours."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+LEARNING = Path(__file__).resolve().parent.parent / "learning"
+UPPER_PACKAGES = ("recorder", "services", "dashboards", "schemas", "bench")
+
+
+def _imported_modules(tree: ast.AST) -> list[tuple[int, str]]:
+    """(line, module) of every import statement, top level or inside functions."""
+    out: list[tuple[int, str]] = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            out.extend((node.lineno, alias.name) for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            out.append((node.lineno, node.module))
+        elif isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) \
+                and node.func.attr == "import_module" and node.args \
+                and isinstance(node.args[0], ast.Constant) and isinstance(node.args[0].value, str):
+            out.append((node.lineno, node.args[0].value))
+    return out
+
+
+MODULES = sorted(LEARNING.glob("*.py"))
+
+
+def test_learning_has_modules_to_check() -> None:
+    assert len(MODULES) > 10
+
+
+@pytest.mark.parametrize("path", MODULES, ids=lambda p: p.name)
+def test_learning_module_imports_no_upper_layer(path: Path) -> None:
+    tree = ast.parse(path.read_text(), filename=str(path))
+    bad = [f"{path.name}:{line}: {module}" for line, module in _imported_modules(tree)
+           if module.split(".")[0] in UPPER_PACKAGES]
+    assert not bad, "learning/ must import nothing of ours outside learning.: " + "; ".join(bad)
+
+
+def test_the_check_catches_an_upper_import() -> None:
+    tree = ast.parse("def f():\n    from services.app import boxes\nimport recorder.align\n")
+    assert sorted(m for _, m in _imported_modules(tree)) == ["recorder.align", "services.app"]
