@@ -25,7 +25,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from learning.errors import PbdlabError
+from learning.errors import ParameterError
 from learning.rotations import rot_x, rot_y, rot_z, unit
 
 __all__ = [
@@ -46,7 +46,7 @@ _MIRROR = np.array([1.0, -1.0, 1.0])
 _MIN_SIN_ELBOW = 0.05
 
 
-class ArmAnglesError(PbdlabError, ValueError):
+class ArmAnglesError(ParameterError):
     """Skeleton positions that cannot be turned into arm angles."""
 
 

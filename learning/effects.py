@@ -17,13 +17,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from learning.errors import PbdlabError
+from learning.errors import ParameterError
 
 __all__ = ["EffectTable", "EffectsError", "ExtrapolationWarning", "LinearEffect",
            "parse_effects_csv"]
 
 
-class EffectsError(PbdlabError, ValueError):
+class EffectsError(ParameterError):
     """An effects table or a target that cannot be used."""
 
 

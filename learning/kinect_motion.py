@@ -21,7 +21,7 @@ import numpy as np
 from scipy.signal import butter, sosfiltfilt
 
 from learning.arm_angles import ANGLE_NAMES, angles_from_skeleton
-from learning.errors import PbdlabError
+from learning.errors import ParameterError
 
 __all__ = [
     "ANGLE_JOINTS",
@@ -54,7 +54,7 @@ _BONES: tuple[tuple[str, str], ...] = (
 _MIN_SAMPLES = 10
 
 
-class KinectMotionError(PbdlabError, ValueError):
+class KinectMotionError(ParameterError):
     """A skeleton stream or angle series that cannot be turned into training motions."""
 
 

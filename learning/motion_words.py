@@ -24,7 +24,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
 
-from learning.errors import PbdlabError
+from learning.errors import ParameterError
 
 __all__ = [
     "DEFAULT_STEP",
@@ -40,7 +40,7 @@ __all__ = [
 ]
 
 
-class CommandError(PbdlabError, ValueError):
+class CommandError(ParameterError):
     """A sentence the grammar does not understand, or a command the model cannot obey."""
 
 
