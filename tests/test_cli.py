@@ -6,8 +6,11 @@ import json
 import subprocess
 from pathlib import Path
 
+import numpy as np
 import pytest
 from mcap.reader import make_reader
+
+from services.cli import main
 
 from tests.conftest import REPO, pbdlab_cmd
 
@@ -26,32 +29,169 @@ def run(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
                           cwd=REPO, start_new_session=True)
 
 
+def call(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str, str]:
+    """``pbdlab ARGS`` in this process: the real parser and handlers, (exit code, out, err)."""
+    try:
+        code = main(list(args))
+    except SystemExit as exc:  # argparse's --help and argument errors
+        code = int(exc.code or 0)
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
 @pytest.mark.parametrize("cmd", COMMANDS, ids=lambda c: " ".join(c) or "pbdlab")
-def test_every_command_has_help(cmd):
-    res = run(*cmd, "--help")
-    assert res.returncode == 0, res.stderr
-    assert "usage: pbdlab" in res.stdout
+def test_every_command_has_help(cmd, capsys):
+    code, out, err = call(capsys, *cmd, "--help")
+    assert code == 0, err
+    assert "usage: pbdlab" in out
 
 
-@pytest.mark.parametrize(("args", "needle"), [
-    (["sensors", "rig", "--setup", "b9c9", "--speed", "max"], "b9c9"),
-    (["recover", "/nonexistent/x.mcap", "--out", "/tmp/y.mcap"], "/nonexistent/x.mcap"),
-    (["collect", "bottle", "--out", "/tmp/pbdlab-x", "--setups", "b1c3,zz"], "zz"),
-    (["collect", "boxes", "--out", "/tmp/pbdlab-x", "--setups", "box_huge"], "box_huge"),
+def test_help_runs_as_a_user_runs_it():
+    res = run("--help", timeout=120)
+    assert res.returncode == 0 and "usage: pbdlab" in res.stdout
+
+
+@pytest.fixture(scope="module")
+def bad_files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """Files and folders a user might wrongly pass: empty, not MCAP, wrong-kind and
+    tampered model folders, a folder with no recordings."""
+    from services.app.grasp import GenerateGraspsRequest, generate_grasps, object_spec
+    from services.trainer.artifact import write_artifact
+    from services.trainer.grasp import GRASP_VERSION
+
+    root = tmp_path_factory.mktemp("bad")
+    empty = root / "empty.mcap"
+    empty.write_bytes(b"")
+    text = root / "notes.raw.mcap"
+    text.write_text("hello, not a recording\n")
+    nothing = root / "nothing"
+    nothing.mkdir()
+    (nothing / "readme.txt").write_text("no model here\n")
+    bottle_kind = write_artifact(root / "bottle_model", kind="bottle", version=1,
+                                 arrays={"x": np.zeros(3)}, info={})
+    tampered = write_artifact(root / "tampered", kind="grasp", version=GRASP_VERSION,
+                              arrays={"x": np.zeros(3)}, info={})
+    with open(tampered / "arrays.npz", "r+b") as f:
+        f.seek(-30, 2)
+        f.write(b"\x00" * 8)
+    effects = root / "effects.csv"
+    effects.write_text("small,big,effect\n1,0,abc\n")
+    objects = root / "object.json"
+    objects.write_text('{"primitives": [{"name": "box1", "size": [-1, 2, 3]}]}')
+    grasps = root / "grasps"  # a real dataset of a few dozen grasps (pbdlab sim grasps)
+    generate_grasps(GenerateGraspsRequest(object_spec(name="cylinder"), grasps, n=400,
+                                          seed=0, jobs=1))
+    return {"grasps": grasps, "empty": empty, "text": text, "nothing": nothing, "bottle_kind": bottle_kind,
+            "tampered": tampered, "effects": effects, "object": objects, "root": root}
+
+
+POSE = "0.1,0,0,1,0,0,0"
+# (arguments with {placeholders} for bad_files, text the one error line must contain)
+BAD_INPUT = [
+    (["sensors", "rig", "--setup", "b9c9"], "b9c9"),
+    (["sensors", "rig", "--setup", "b1c3", "--speed", "nan"], "--speed"),
+    (["sensors", "rig", "--setup", "b1c3", "--speed", "-2"], "--speed"),
+    (["sensors", "rig", "--setup", "b1c3", "--trial", "0"], "--trial"),
+    (["sensors", "rig", "--setup", "b1c3", "--devices", "sonar"], "sonar"),
     (["sensors", "rig", "--setup", "box_small", "--devices", "ft"], "watched only by kinect"),
-    (["train", "boxes", "/nonexistent/boxes", "--out", "/tmp/pbdlab-m"], "/nonexistent/boxes"),
+    (["sensors", "ft", "--sessions", "-1"], "--sessions"),
+    (["record", "--out", "{root}/x.mcap", "--duration", "nan"], "--duration"),
+    (["record", "--out", "{root}", "--duration", "1"], "is a folder"),
+    (["recover", "/nonexistent/x.mcap", "--out", "{root}/y.mcap"], "/nonexistent/x.mcap"),
+    (["recover", "{empty}", "--out", "{root}/y.mcap"], "empty.mcap"),
+    (["recover", "{text}", "--out", "{root}/y.mcap"], "not an MCAP file"),
+    (["collect", "bottle", "--out", "{root}/c", "--setups", "b1c3,zz"], "zz"),
+    (["collect", "bottle", "--out", "{root}/c", "--trials", "0"], "--trials"),
+    (["collect", "bottle", "--out", "{root}/c", "--setups", "box_small"], "bottle setups"),
+    (["collect", "boxes", "--out", "{root}/c", "--setups", "box_huge"], "box_huge"),
+    (["align", "/nonexistent/z.raw.mcap", "--out", "{root}/z.mcap"], "/nonexistent/z.raw.mcap"),
+    (["align", "{text}", "--out", "{root}/z.mcap"], "notes.raw.mcap"),
+    (["align", "{empty}", "--out", "{root}/z.mcap"], "empty.mcap"),
+    (["align", "{nothing}", "--out", "{root}/al"], "no raw recordings"),
+    (["align", "{text}", "--out", "{root}/z.mcap", "--cutoff-hz", "70"], "--cutoff-hz"),
+    (["align", "{text}", "--out", "{root}/z.mcap", "--cutoff-hz", "nan"], "--cutoff-hz"),
+    (["align", "{text}", "--out", "{root}/z.mcap", "--filter-order", "0"], "--filter-order"),
+    (["align", "{text}", "--out", "{root}/z.mcap", "--jobs", "0"], "--jobs"),
+    (["view", "/nonexistent/y.mcap", "--out", "{root}/y.rrd"], "/nonexistent/y.mcap"),
+    (["view", "{text}", "--out", "{root}/y.rrd"], "notes.raw.mcap"),
+    (["view", "{text}", "--web-port", "99999"], "--web-port"),
+    (["train", "bottle", "/nonexistent/al", "--out", "{root}/m"], "/nonexistent/al"),
+    (["train", "bottle", "{nothing}", "--out", "{root}/m"], "nothing"),
+    (["train", "bottle", "{nothing}", "--out", "{root}/m", "--cycles", "0"], "--cycles"),
+    (["train", "bottle", "{nothing}", "--out", "{root}/m", "--margin", "nan"], "--margin"),
+    (["train", "bottle", "{nothing}", "--out", "{root}/m", "--max-gap-s", "-1"], "--max-gap-s"),
+    (["train", "grasp", "--data", "/nonexistent/g", "--out", "{root}/m"], "/nonexistent/g"),
+    (["train", "grasp", "--data", "{nothing}", "--out", "{root}/m"], "nothing"),
+    (["train", "grasp", "--data", "{nothing}", "--out", "{root}/m", "--components", "0"],
+     "--components"),
+    (["train", "grasp", "--data", "{nothing}", "--out", "{root}/m", "--sigma", "0"], "--sigma"),
+    (["train", "grasp", "--data", "{grasps}", "--out", "{root}/m", "--components", "900"],
+     "n_components"),
+    (["train", "boxes", "/nonexistent/boxes", "--out", "{root}/m"], "/nonexistent/boxes"),
+    (["train", "boxes", "{nothing}", "--out", "{root}/m"], "no *.raw.mcap"),
+    (["train", "boxes", "{nothing}", "--out", "{root}/m", "--states", "1"], "--states"),
+    (["train", "boxes", "{nothing}", "--out", "{root}/m", "--states", "many"], "--states"),
+    (["run", "bottle", "--model", "/nonexistent/m", "--bottle", "b1"], "/nonexistent/m"),
+    (["run", "bottle", "--model", "{nothing}", "--bottle", "b1"], "manifest.json"),
+    (["run", "bottle", "--model", "{tampered}", "--bottle", "b1"], "a grasp model"),
+    (["run", "bottle", "--model", "{bottle_kind}", "--bottle", "b9"], "--bottle"),
+    (["run", "bottle", "--model", "{bottle_kind}", "--bottle", "b1", "--max-cycles", "0"],
+     "--max-cycles"),
+    (["run", "boxes", "--model", "{bottle_kind}", "--size", "0.3"], "a bottle model"),
+    (["run", "boxes", "--model", "{bottle_kind}", "--size", "nan"], "--size"),
+    (["run", "boxes", "--model", "{bottle_kind}", "--height", "-1"], "--height"),
+    (["sim", "grasps", "--object", "banana", "--out", "{root}/g"], "banana"),
+    (["sim", "grasps", "--superquadric", "1,2", "--out", "{root}/g"], "superquadric"),
+    (["sim", "grasps", "--superquadric", "a,b,c,d,e", "--out", "{root}/g"], "superquadric"),
+    (["sim", "grasps", "--object", "cylinder", "--out", "{root}/g", "--n", "0"], "--n"),
+    (["sim", "grasps", "--compound", "/nonexistent/o.json", "--out", "{root}/g"],
+     "/nonexistent/o.json"),
+    (["plan", "grasp", "--model", "{tampered}", "--pose", POSE], "sha256"),
+    (["plan", "grasp", "--model", "{bottle_kind}", "--pose", POSE], "a bottle model"),
+    (["plan", "grasp", "--model", "{nothing}", "--pose", POSE], "manifest.json"),
+    (["plan", "grasp", "--model", "{bottle_kind}", "--pose", "nan,0,0,1,0,0,0"], "not finite"),
+    (["plan", "grasp", "--model", "{bottle_kind}", "--pose", "0,0,0,0,0,0,0"], "norm"),
+    (["plan", "grasp", "--model", "{bottle_kind}", "--pose", "1,2"], "7 numbers"),
+    (["plan", "grasp", "--object", "{object}", "--pose", POSE], "primitives"),
+    (["plan", "grasp", "--object", "{object}", "--primitives", "{nothing}", "--pose", POSE],
+     "object.json"),
+    (["bench", "grasp", "--model", "{bottle_kind}", "--queries", "0"], "--queries"),
+    (["bench", "grasp", "--model", "{bottle_kind}", "--sigma", "nan"], "--sigma"),
+    (["bench", "grasp", "--model", "{bottle_kind}", "--approach-cm", "30"], "--approach-cm"),
+    (["bench", "grasp", "--model", "{bottle_kind}"], "a bottle model"),
     (["boxes", "generate", "--model", "/nonexistent/m", "--mix", "small=1"], "/nonexistent/m"),
-    (["view", "/nonexistent/y.mcap", "--out", "/tmp/y.rrd"], "/nonexistent/y.mcap"),
-    (["align", "/nonexistent/z.raw.mcap", "--out", "/tmp/z.mcap"], "/nonexistent/z.raw.mcap"),
-    (["align", "/nonexistent/z.raw.mcap", "--out", "/tmp/z.mcap", "--cutoff-hz", "70"],
-     "cutoff_hz"),
-])
-def test_bad_input_is_one_line_naming_what_was_wrong(args, needle):
-    res = run(*args, timeout=60)
-    assert res.returncode == 2
-    assert "Traceback" not in res.stderr
-    last = res.stderr.strip().splitlines()[-1]
-    assert needle in last and "error" in last
+    (["boxes", "generate", "--model", "{bottle_kind}", "--mix", "small=1"], "a bottle model"),
+    (["boxes", "recognize", "--model", "{tampered}", "{text}"], "a grasp model"),
+    (["boxes", "effects", "--model", "{nothing}", "--pair", "small,big", "--out",
+      "{root}/e.csv"], "manifest.json"),
+    (["boxes", "coefficient", "--effects", "/nonexistent/e.csv", "--target", "30"],
+     "/nonexistent/e.csv"),
+    (["boxes", "coefficient", "--effects", "{effects}", "--target", "30"], "effects.csv"),
+    (["boxes", "coefficient", "--effects", "{empty}", "--target", "30"], "empty.mcap"),
+    (["boxes", "coefficient", "--effects", "{effects}", "--target", "nan"], "--target"),
+    (["demo", "--setup", "b0c0"], "b0c0"),
+    (["demo", "--trial", "-3"], "--trial"),
+]
+
+
+@pytest.mark.parametrize(("args", "needle"), BAD_INPUT, ids=lambda v: " ".join(v)
+                         if isinstance(v, list) else None)
+def test_bad_input_is_one_line_naming_what_was_wrong(args, needle, bad_files, capsys):
+    argv = [a.format(**bad_files) for a in args]
+    code, _out, err = call(capsys, *argv)
+    assert code == 2, err
+    assert "Traceback" not in err
+    lines = err.strip().splitlines()
+    errors = [line for line in lines if "error:" in line]
+    assert errors == lines[-1:], err  # progress may come before it; the error is one line
+    assert needle in lines[-1]
+
+
+def test_bad_input_as_a_user_meets_it_is_one_line():
+    res = run("train", "grasp", "--data", "/nonexistent/g", "--out", "/tmp/pbdlab-m",
+              "--components", "5000", timeout=120)
+    assert res.returncode == 2 and "Traceback" not in res.stderr
+    assert res.stderr.strip().count("\n") == 0 and "--components" in res.stderr
 
 
 def test_recover_refuses_a_file_that_is_not_mcap(tmp_path):
@@ -75,7 +215,9 @@ def test_collect_writes_one_raw_file_per_trial_with_nothing_lost(tmp_path):
 
 
 def test_demo_records_learns_and_opens_a_novel_bottle(tmp_path):
-    res = run("demo", "--out", str(tmp_path))
+    # The main job end to end: about 150 s on a quiet machine, 300 s with the cores busy;
+    # the limit only stops a hang.
+    res = run("demo", "--out", str(tmp_path), timeout=1800)
     assert res.returncode == 0, res.stderr
     assert (tmp_path / "b3c2_t1.raw.mcap").exists()
     rrd = tmp_path / "b3c2_t1.rrd"
