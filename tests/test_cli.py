@@ -11,7 +11,6 @@ import pytest
 from mcap.reader import make_reader
 
 from services.cli import main
-
 from tests.conftest import REPO, pbdlab_cmd
 
 COMMANDS = [[], ["demo"], ["sensors"], ["sensors", "rig"], ["sensors", "ft"],
