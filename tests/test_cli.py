@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 from pathlib import Path
 
@@ -80,8 +81,8 @@ def bad_files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     grasps = root / "grasps"  # a real dataset of a few dozen grasps (pbdlab sim grasps)
     generate_grasps(GenerateGraspsRequest(object_spec(name="cylinder"), grasps, n=400,
                                           seed=0, jobs=1))
-    return {"grasps": grasps, "empty": empty, "text": text, "nothing": nothing, "bottle_kind": bottle_kind,
-            "tampered": tampered, "effects": effects, "object": objects, "root": root}
+    return {"grasps": grasps, "empty": empty, "text": text, "nothing": nothing,
+            "bottle_kind": bottle_kind, "tampered": tampered, "effects": effects, "object": objects, "root": root}
 
 
 POSE = "0.1,0,0,1,0,0,0"
@@ -213,15 +214,25 @@ def test_collect_writes_one_raw_file_per_trial_with_nothing_lost(tmp_path):
     assert json.loads(meta["recording_stats"]["missing"]) == {}
 
 
-def test_demo_records_learns_and_opens_a_novel_bottle(tmp_path):
-    # The main job end to end: about 150 s on a quiet machine, 300 s with the cores busy;
-    # the limit only stops a hang.
-    res = run("demo", "--out", str(tmp_path), timeout=1800)
+def test_demo_records_aligns_and_views_one_demonstration(tmp_path):
+    # The demo's first part end to end; its skill steps run the same use cases as the
+    # bottle, grasp and boxes workflow tests (the whole demo takes about 150 s, timed by hand
+    # for the README).
+    res = run("demo", "--out", str(tmp_path), "--no-robot", timeout=600)
     assert res.returncode == 0, res.stderr
     assert (tmp_path / "b3c2_t1.raw.mcap").exists()
     rrd = tmp_path / "b3c2_t1.rrd"
     assert rrd.stat().st_size > 10_000
     assert "nothing lost" in res.stdout and str(rrd) in res.stdout
+    assert (tmp_path / "b3c2_t1.aligned.rrd").stat().st_size > 10_000
+    assert "cycle b3c2_1 (phase I)" in res.stdout
+
+
+@pytest.mark.skipif(not os.environ.get("PBDLAB_FULL_DEMO"),
+                    reason="the whole demo (about 150 s); set PBDLAB_FULL_DEMO=1 to run it")
+def test_demo_records_learns_and_opens_a_novel_bottle(tmp_path):
+    res = run("demo", "--out", str(tmp_path), timeout=1800)
+    assert res.returncode == 0, res.stderr
     # the second half: a reduced dataset learnt, and a bottle no demonstration used opened
     assert "REDUCED dataset" in res.stdout and "3 clusters" in res.stdout
     assert "b6: the cap came off" in res.stdout
