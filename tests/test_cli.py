@@ -82,7 +82,8 @@ def bad_files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     generate_grasps(GenerateGraspsRequest(object_spec(name="cylinder"), grasps, n=400,
                                           seed=0, jobs=1))
     return {"grasps": grasps, "empty": empty, "text": text, "nothing": nothing,
-            "bottle_kind": bottle_kind, "tampered": tampered, "effects": effects, "object": objects, "root": root}
+            "bottle_kind": bottle_kind, "tampered": tampered, "effects": effects,
+            "object": objects, "root": root}
 
 
 POSE = "0.1,0,0,1,0,0,0"
