@@ -77,6 +77,9 @@ def bottle(args: argparse.Namespace) -> int:
                 f"{c.cap_turned_rad:.2f}), peak torque {c.peak_torque_nm:.2f} N·m, peak grip "
                 f"{c.peak_grip_n:.1f} N, dominant {c.dominant}")
 
+    from services.app.store import DEFAULT_STORE
+
+    DEFAULT_STORE.load(args.model, "bottle")  # a bad folder is refused before anything starts
     if not args.json:
         kind = "one GMM over all data" if args.single_gmm else "MOSAIC modules"
         state = " (loosely screwed)" if req.loose else ""
