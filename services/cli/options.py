@@ -40,10 +40,7 @@ positive_int = number(1, integer=True)
 
 def speed(text: str) -> float:
     """World seconds per wall second; ``max`` (or 0) as fast as the link takes."""
-    if text in ("max", "0"):
-        return 0.0
-    value = number(0, lo_open=True)(text)
-    return value
+    return 0.0 if text == "max" else number(0)(text)
 
 
 def add_seed(p: argparse.ArgumentParser, what: str = "simulator") -> None:
