@@ -20,6 +20,7 @@ import numpy as np
 
 from learning.arm_angles import ANGLE_NAMES, points_from_angles
 from learning.errors import ParameterError
+from learning.rotations import rot_x, rot_y, rot_z
 
 __all__ = [
     "FOREARM_M",
@@ -80,16 +81,6 @@ def joint_limits_rad() -> tuple[np.ndarray, np.ndarray]:
     return lim[:, 0], lim[:, 1]
 
 
-def _rot(axis: int, a: np.ndarray) -> np.ndarray:
-    """Rotations (T, 3, 3) by angles a (T,) about x (0), y (1) or z (2)."""
-    c, s = np.cos(a), np.sin(a)
-    r = np.zeros((len(a), 3, 3))
-    i, j = [(1, 2), (2, 0), (0, 1)][axis]
-    r[:, axis, axis] = 1.0
-    r[:, i, i], r[:, j, j], r[:, i, j], r[:, j, i] = c, c, -s, s
-    return r
-
-
 def _forearm_rotations(q: np.ndarray) -> np.ndarray:
     """Forearm frames (T, 2, 3, 3) in B of (left, right): arm_angles' Rz·Ry·Rx·Ry(−e), the
     right arm's mirrored (M R M, M = diag(1, −1, 1))."""
@@ -97,7 +88,7 @@ def _forearm_rotations(q: np.ndarray) -> np.ndarray:
     m = np.diag(_MIRROR)
     for arm, k in ((0, 0), (1, 4)):
         a, b, c, e = (q[:, k + i] for i in range(4))
-        r = _rot(2, a) @ _rot(1, b) @ _rot(0, c) @ _rot(1, -e)
+        r = rot_z(a) @ rot_y(b) @ rot_x(c) @ rot_y(-e)
         out[:, arm] = r if arm == 0 else m @ r @ m
     return out
 

@@ -18,12 +18,8 @@ from typing import Any
 import numpy as np
 
 from recorder.quaternion import quat_mul
-from services.sim.bottle.demonstration import (
-    JOINT_NAMES,
-    PATCH_AREA_MM2,
-    PATCH_NAMES,
-    BottleDemonstration,
-)
+from services.sim.bottle.body import JOINT_NAMES, PATCH_AREA_MM2, PATCH_NAMES
+from services.sim.bottle.demonstration import BottleDemonstration
 from services.sim.setups import Demonstration, setup_devices
 
 __all__ = [

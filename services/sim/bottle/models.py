@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pybullet_data
 
-from services.sim.bottle.demonstration import CAPS
+from services.sim.bottle.catalogue import CAPS
 from services.sim.hand import hand_urdf_path
 
 __all__ = [
@@ -48,7 +48,7 @@ def write_arm_with_hand(directory: Path) -> Path:
     for child in hand:
         if child.tag == "joint" and child.get("name") == "finger3_mount":
             # Finger 3 gets the same torsional freedom as the spread drives of fingers 1 and
-            # 2, so that the world can give all three one compliance (see robot_hand).
+            # 2, so that the world can give all three one compliance (hand_control.py).
             child.set("type", "revolute")
             ET.SubElement(child, "axis", xyz="0 0 1")
             ET.SubElement(child, "limit", lower=f"{-MOUNT_RANGE_RAD}", upper=f"{MOUNT_RANGE_RAD}",

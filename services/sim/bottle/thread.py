@@ -1,10 +1,10 @@
 """The cap's thread in the pybullet bottle: Coulomb friction that follows the rig's model, and
 the lift lock that holds the cap down until the thread is undone (thesis §4.3.4).
 
-The friction level is :func:`services.sim.bottle.friction_torque` (the same bottle model as
-the demonstration rig) at the model angle ``offset + cap angle``, where ``offset`` is 0 for a
-tight bottle and several decay constants for a loose one (its seal broke long ago), and the
-re-stick is counted from the angle at which the current grasp began.
+The friction level is :func:`services.sim.bottle.catalogue.friction_torque` (the same bottle
+model as the demonstration rig) at the model angle ``offset + cap angle``, where ``offset`` is
+0 for a tight bottle and several decay constants for a loose one (its seal broke long ago), and
+the re-stick is counted from the angle at which the current grasp began.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pybullet as p
 
-from services.sim.bottle.demonstration import Bottle, friction_torque
+from services.sim.bottle.catalogue import Bottle, friction_torque
 
 __all__ = ["CapThread"]
 

@@ -1,11 +1,11 @@
 """A pybullet scene where a robot opens a bottle cap (thesis ch. 4, §4.3.4).
 
-A KUKA iiwa on a pedestal beside a table holds the three-finger hand (``robot_models``) on
-its flange; the flange points straight down over a bottle fixed to the table through a
+A KUKA iiwa on a pedestal beside a table holds the three-finger hand (``bottle/models.py``)
+on its flange; the flange points straight down over a bottle fixed to the table through a
 force-torque sensor. The cap (c5, 110 mm) turns on a revolute joint about the bottle's axis
 against Coulomb thread friction that follows the demonstration rig's model
-(:func:`services.sim.bottle.friction_torque`), and sits on a prismatic joint that a motor
-locks until ``thread_rad`` of rotation has undone the thread.
+(:func:`services.sim.bottle.catalogue.friction_torque`), and sits on a prismatic joint that a
+motor locks until ``thread_rad`` of rotation has undone the thread.
 
 Torque reaches the cap only through the pads' friction: during :meth:`BottleWorld.step`
 joint 7 (whose axis is the bottle's axis in the grasp pose) is torque-controlled, the
@@ -30,12 +30,14 @@ from types import TracebackType
 import numpy as np
 import pybullet as p
 
-from services.sim.bottle.demonstration import BOTTLES, TABLE_Z_M
+from services.sim.bottle.body import TABLE_Z_M
+from services.sim.bottle.catalogue import BOTTLES
 from services.sim.bottle.models import BottleGeometry
 from services.sim.bottle.scene import build_scene, solve_flange_down
 from services.sim.bottle.thread import CapThread
 from services.sim.hand import OPEN_FLEX_RAD
 from services.sim.hand_control import Hand
+from services.sim.motion import min_jerk
 
 __all__ = [
     "ARM_BASE_M",
@@ -76,7 +78,7 @@ class WorldConfig:
     Attributes
     ----------
     bottle : str
-        Key of ``services.sim.bottle.BOTTLES`` (``"b1"`` … ``"b6"``).
+        Key of ``services.sim.bottle.catalogue.BOTTLES`` (``"b1"`` … ``"b6"``).
     loose : bool
         Start with the seal already broken (the thesis' "loosely screwed" b4): only the
         kinetic level plus what re-sticks between turns is felt.
@@ -164,10 +166,6 @@ def _substeps(config: WorldConfig) -> int:
     if not config.friction_scale >= 0:
         raise ValueError(f"friction_scale must be ≥ 0, found {config.friction_scale}")
     return int(round(ratio))
-
-
-def _min_jerk(x: float) -> float:
-    return x**3 * (10.0 - 15.0 * x + 6.0 * x**2)
 
 
 class BottleWorld:
@@ -442,7 +440,7 @@ class BottleWorld:
         span_rad = float(np.max(np.abs(goal - start)))
         n = max(int(np.ceil(span_rad / speed_rad_s * self.config.control_hz)), 1)
         for k in range(1, n + 1):
-            self._arm_target = start + (goal - start) * _min_jerk(k / n)
+            self._arm_target = start + (goal - start) * min_jerk(k / n)
             self._run(1)
         self._run(round(0.1 * self.config.control_hz))
 

@@ -3,33 +3,19 @@
 Four setups, one per motion primitive of thesis §5.3 (five trials each, ``box_small_t1`` …):
 grasping the smallest and the biggest feasible box on a 0.84 m stand, and a box held at a low
 and at a high position. From the Kinect's Ψ start pose the demonstrator reaches for the box,
-closes both palms on the centres of its two side faces (pressing ``SQUEEZE_M`` into each), lifts
-it and holds it. For the big box the arms first open, hands wider than the box, and then close
-(thesis: "to avoid unwanted collision with the box during reaching"); for the others the hands
-go straight to a point just outside and above the side faces. The high box needs less time than
-the low one because the hands start closer to it, and is lifted less (joint limits).
+closes both palms on the centres of its two side faces (pressing ``SQUEEZE_M`` into each),
+lifts it and holds it. The motion is the eight arm angles of :mod:`learning.arm_angles`
+(:meth:`BoxDemonstration.angles`, the truth): key poses solved by closed-form inverse
+kinematics, minimum-jerk paths between them, and the inverse kinematics at every instant.
 
-The motion is given as the eight arm angles of :mod:`learning.arm_angles` (what a robot with
-the same joints executes, and what :meth:`BoxDemonstration.angles` returns as the truth). Key
-poses (Ψ, pre-grasp or open, contact, lifted) are the closed-form inverse kinematics of hand
-targets on the box, the elbow placed by a preferred direction (forward, out and down) turned
-by a per-pose swivel angle. Between key poses the hands follow minimum-jerk paths (straight,
-except that the reach from Ψ bows forward so the hands come down in front of the body), the
-lean and swivels blend with the same profile, and the angles are the inverse kinematics at
-every instant: so the hand separation at contact is exactly the box length less twice the
-squeeze, and stays so while lifting. The Kinect's hand joint is taken as the palm centre:
-wrist + ``wrist_to_hand_m`` along the forearm.
-
-Frames. ``box_world`` W: metres, z up from the floor, x forward (the way the person faces),
-y to the person's left, origin on the floor below the mid-shoulder point of the upright
-demonstrator. The box centre is ``BOX_CENTRE_X_M`` = 0.40 m ahead: the person's front is about
-0.12 m ahead of the shoulders, the stand 0.20 m beyond it, the box centred on it. The body frame
-B of :mod:`learning.arm_angles` (origin mid-shoulder, x forward, y left, z up the spine) is W
-rotated about the hip (``Demonstrator.hip_height_m`` above the floor): a forward lean, which the
-demonstrator needs to reach boxes below the shoulders, plus a small sideways sway. Kinect camera:
-x to the demonstrator's right, y up, z away from the camera, at ``CAMERA_POSITION_M`` in W (2.5 m
-ahead of the person, 1.10 m high, level, yawed to face the mid-shoulder line), so a camera y
-reading is a height: z_W = y + 1.10.
+Frames. ``box_world`` W: m, z up from the floor, x forward (the way the person faces), y to the
+person's left, origin on the floor below the mid-shoulder point of the upright demonstrator.
+The body frame B of :mod:`learning.arm_angles` is W rotated about the hip (a forward lean plus
+a small sideways sway). Kinect camera: x to the demonstrator's right, y up, z away from the
+camera, at ``CAMERA_POSITION_M`` in W, level, so a camera y reading is a height:
+z_W = y + 1.10. How each pose and distance was chosen: ``docs/simulator.md``, section
+"boxes/demonstration.py". One algorithm (catalogue, inverse kinematics, plan, evaluation)
+that reads best whole, hence its length.
 """
 
 from __future__ import annotations
@@ -42,7 +28,10 @@ import numpy as np
 
 from learning.arm_angles import ANGLE_NAMES, angles_from_points, points_from_angles
 from learning.errors import PbdlabError
-from services.sim.bottle.demonstration import JOINT_NAMES, as_times
+from learning.rotations import rot_x, rot_y, unit
+from services.sim.bottle.body import JOINT_NAMES
+from services.sim.bottle.demonstration import as_times
+from services.sim.motion import min_jerk
 
 __all__ = [
     "BOX_CENTRE_X_M",
@@ -207,32 +196,10 @@ def is_box_setup(name: str) -> bool:
 # ---------------------------------------------------------------------------- kinematics
 
 
-def _smooth(x: np.ndarray) -> np.ndarray:
-    """Minimum-jerk blend 0→1 on [0, 1], clipped outside."""
-    x = np.clip(x, 0.0, 1.0)
-    return x**3 * (10.0 - 15.0 * x + 6.0 * x**2)
-
-
-def _unit(v: np.ndarray) -> np.ndarray:
-    return v / np.linalg.norm(v, axis=-1, keepdims=True)
-
-
-def _rx(a: np.ndarray) -> np.ndarray:
-    c, s, z, o = np.cos(a), np.sin(a), np.zeros_like(a), np.ones_like(a)
-    return np.stack([np.stack([o, z, z], -1), np.stack([z, c, -s], -1),
-                     np.stack([z, s, c], -1)], -2)
-
-
-def _ry(a: np.ndarray) -> np.ndarray:
-    c, s, z, o = np.cos(a), np.sin(a), np.zeros_like(a), np.ones_like(a)
-    return np.stack([np.stack([c, z, s], -1), np.stack([z, o, z], -1),
-                     np.stack([-s, z, c], -1)], -2)
-
-
 def _body_pose(lean_rad: np.ndarray, sway_rad: np.ndarray, hip_drop_m: np.ndarray,
                body: Demonstrator) -> tuple[np.ndarray, np.ndarray]:
     """Origins (n, 3) and rotations (n, 3, 3) of B in W: lean about y, sway about x, at the hip."""
-    rot = _ry(lean_rad) @ _rx(sway_rad)
+    rot = rot_y(lean_rad) @ rot_x(sway_rad)
     hip = np.zeros((len(lean_rad), 3))
     hip[:, 2] = body.hip_height_m - hip_drop_m
     return hip + rot @ np.array([0.0, 0.0, body.torso_length_m]), rot
@@ -260,19 +227,19 @@ def _left_arm_ik(hand_b: np.ndarray, swivel_rad: np.ndarray,
     sw = np.asarray(swivel_rad, dtype=float)[:, None]
     v = v * np.cos(sw) + np.cross(u, v) * np.sin(sw)
     elbow = shoulder + along[:, None] * u + radius[:, None] * v
-    wrist = elbow + body.forearm_m * _unit(hand_b - elbow)
+    wrist = elbow + body.forearm_m * unit(hand_b - elbow)
     return shoulder, elbow, wrist
 
 
 def _swivel_zero(u: np.ndarray) -> np.ndarray:
     """Unit vectors (n, 3) ⟂ ``u`` (n, 3) towards ``_ELBOW_PREFERENCE``: where swivel 0 puts
     the elbow."""
-    return _unit(_ELBOW_PREFERENCE - (u @ _ELBOW_PREFERENCE)[:, None] * u)
+    return unit(_ELBOW_PREFERENCE - (u @ _ELBOW_PREFERENCE)[:, None] * u)
 
 
 def _swivel_of(shoulder: np.ndarray, elbow: np.ndarray, hand: np.ndarray) -> np.ndarray:
     """Swivel angles (n,), rad, of left-arm elbows (n, 3) about the shoulder→hand axis."""
-    u = _unit(hand - shoulder)
+    u = unit(hand - shoulder)
     r = elbow - shoulder
     r = r - np.sum(r * u, axis=1, keepdims=True) * u
     v = _swivel_zero(u)
@@ -301,7 +268,7 @@ def _arm_points_b(angles: np.ndarray, body: Demonstrator) -> dict[str, np.ndarra
     pts = points_from_angles(angles, shoulder_half_width_m=body.shoulder_half_width_m,
                              upper_arm_m=body.upper_arm_m, forearm_m=body.forearm_m)
     for side in ("left", "right"):
-        fore = _unit(pts[f"wrist_{side}"] - pts[f"elbow_{side}"])
+        fore = unit(pts[f"wrist_{side}"] - pts[f"elbow_{side}"])
         pts[f"hand_{side}"] = pts[f"wrist_{side}"] + body.wrist_to_hand_m * fore
     return pts
 
@@ -310,7 +277,7 @@ def _camera_rotation() -> np.ndarray:
     """Rows: the camera's x (demonstrator's right), y (up), z (towards the person) in W."""
     cam = np.asarray(CAMERA_POSITION_M)
     look = np.array([-cam[0], -cam[1], 0.0])  # level, towards the mid-shoulder line
-    z = _unit(look)
+    z = unit(look)
     y = np.array([0.0, 0.0, 1.0])
     return np.stack([np.cross(y, z), y, z])
 
@@ -369,7 +336,7 @@ def _key_blend(key_t: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray
     j = np.minimum(i + 1, len(key_t) - 1)
     span = key_t[j] - key_t[i]
     frac = np.where(span > 0, (t - key_t[i]) / np.where(span > 0, span, 1.0), 1.0)
-    return i, j, _smooth(frac)
+    return i, j, min_jerk(frac)
 
 
 @dataclass(frozen=True, eq=False)
