@@ -12,7 +12,6 @@ from __future__ import annotations
 import io
 import json
 import math
-import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -22,18 +21,17 @@ import numpy as np
 from learning.arm_angles import ANGLE_NAMES
 from learning.effects import EffectTable, LinearEffect, parse_effects_csv
 from learning.errors import PbdlabError
-from learning.generation import generate
-from learning.hmm import LeftToRightHMM
-from learning.mixing import MimesisExtrapolationWarning, mix
 from services.app.progress import Progress, silent
+from services.controller.boxes import Generated, generate_motion
 from services.trainer.boxes import BoxesModel, fit_hmm, read_motion
 
-__all__ = ["EFFECT_COEFFICIENTS", "Generated", "effect_kind", "generate_motion", "measure_effects",
-           "motion_csv", "parse_mix", "recognize_file"]
+__all__ = ["EFFECT_COEFFICIENTS", "EFFECT_FILES", "BoxesRequestError", "Generated",
+           "LiftBoxRequest", "TrainBoxesRequest", "effect_kind", "generate_motion", "infer",
+           "keep_effects", "lift", "lift_box", "measure_effects", "motion_csv", "pair_of",
+           "parse_mix", "read_effects", "recognize_file", "train_boxes", "write_text"]
 
 # Table 5.1 / 5.3: the mixing coefficients of the first primitive of the pair.
 EFFECT_COEFFICIENTS = (1.0, 0.8, 0.5, 0.2, 0.0)
-GENERATE_SAMPLES = 100
 SIZE_PRIMITIVES = ("small", "big")
 HEIGHT_PRIMITIVES = ("low", "high")
 
@@ -71,37 +69,6 @@ def parse_mix(text: str, primitives: list[str]) -> dict[str, float]:
         raise BoxesRequestError(f"mixture {text!r}: expected name=coefficient pairs, e.g. "
                                   f"{primitives[0]}=0.5,{primitives[-1]}=0.5")
     return out
-
-
-@dataclass(frozen=True)
-class Generated:
-    """A generated motion: times (T,), s, and arm angles (T, 8), rad, with its mixture."""
-
-    coefficients: dict[str, float]
-    t_s: np.ndarray
-    angles: np.ndarray
-    extrapolated: bool
-
-
-def mixed_hmm(model: BoxesModel, coefficients: dict[str, float], *,
-              allow_extrapolation: bool = False) -> tuple[LeftToRightHMM, bool]:
-    """The interpolated (or extrapolated) HMM of a mixture, Eqs. 5.5–5.11."""
-    names = [n for n, c in coefficients.items() if c != 0.0] or list(coefficients)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", MimesisExtrapolationWarning)
-        hmm = mix([model.hmms[n] for n in names], [coefficients[n] for n in names],
-                  allow_extrapolation=allow_extrapolation)
-    extrapolated = any(issubclass(w.category, MimesisExtrapolationWarning) for w in caught)
-    return hmm, extrapolated
-
-
-def generate_motion(model: BoxesModel, coefficients: dict[str, float], *, seed: int = 0,
-                    allow_extrapolation: bool = False) -> Generated:
-    """A motion for the mixture, by repeated sampling and time-normalised averaging (Eq. 5.12)."""
-    hmm, extrapolated = mixed_hmm(model, coefficients, allow_extrapolation=allow_extrapolation)
-    angles = generate(hmm, n_samples=GENERATE_SAMPLES, random_state=seed)
-    return Generated(dict(coefficients), np.arange(len(angles)) / model.rate_hz, angles,
-                     extrapolated)
 
 
 def motion_csv(g: Generated) -> str:
@@ -198,33 +165,17 @@ def lift_box(model: BoxesModel, table: EffectTable, kind: str, value_m: float, *
              rrd: Path | None = None) -> dict[str, Any]:
     """Tables 5.2 / 5.4: the mixture for a box of length (or centre height) ``value_m``
     from the effects table, its generated motion, executed against that box."""
-    from learning.arm_kinematics import grasp_estimate
-    from services.sim.boxes.world import BoxWorld, BoxWorldConfig
+    from services.controller.boxes import lift_with
 
     coeffs_pair, reg = infer(table, 100.0 * value_m, allow_extrapolation=allow_extrapolation)
     coeffs = dict.fromkeys(model.primitives, 0.0)
     for name, c in coeffs_pair.items():
         if name not in coeffs:
             raise BoxesRequestError(f"the effects table names {name!r}; this model has "
-                                      f"{', '.join(model.primitives)}")
+                                    f"{', '.join(model.primitives)}")
         coeffs[name] = c
-    g = generate_motion(model, coeffs, seed=seed, allow_extrapolation=allow_extrapolation)
-    est = grasp_estimate(g.angles)
-    base = BoxWorldConfig()
-    if kind == "size":
-        cfg = BoxWorldConfig(box_size_m=(value_m, base.box_size_m[1], base.box_size_m[2]),
-                             box_centre_height_m=est["box_centre_height_m"],
-                             box_x_m=est["box_x_m"])
-    else:
-        cfg = BoxWorldConfig(box_size_m=(est["box_length_m"], base.box_size_m[1],
-                                         base.box_size_m[2]),
-                             box_centre_height_m=value_m, box_x_m=est["box_x_m"])
-    with BoxWorld(cfg) as world:
-        run = world.execute(g.angles, model.rate_hz)
-    if rrd is not None:
-        from dashboards.boxes import write_box_run
-
-        write_box_run(rrd, model, g, cfg, run)
+    g, cfg, run = lift_with(model, coeffs, kind, value_m, seed=seed,
+                            allow_extrapolation=allow_extrapolation, rrd=rrd)
     return {"kind": kind, "value_m": value_m, "coefficients": coeffs_pair,
             "regression": {"intercept": reg.intercept, "slope": reg.slope, "r2": reg.r2},
             "box_size_m": list(cfg.box_size_m), "box_centre_height_m": cfg.box_centre_height_m,
