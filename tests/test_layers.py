@@ -44,3 +44,32 @@ def test_learning_module_imports_no_upper_layer(path: Path) -> None:
 def test_the_check_catches_an_upper_import() -> None:
     tree = ast.parse("def f():\n    from services.app import boxes\nimport recorder.align\n")
     assert sorted(m for _, m in _imported_modules(tree)) == ["recorder.align", "services.app"]
+
+
+REPO = LEARNING.parent
+# (folder, packages of ours its modules must not import) — docs/architecture.md's table.
+RULES = [
+    ("schemas", ("learning", "recorder", "services", "dashboards", "bench")),
+    ("recorder", ("services", "dashboards", "bench")),
+    ("dashboards", ("services", "bench")),
+    ("services/sim", ("services.app", "services.cli", "services.trainer",
+                      "services.controller", "bench")),
+    ("services/sensors", ("services.app", "services.cli", "bench")),
+    ("services/trainer", ("services.app", "services.cli", "services.controller", "bench")),
+    ("services/controller", ("services.app", "services.cli", "bench")),
+    ("services/app", ("services.cli", "bench")),
+]
+
+
+def _breaks(module: str, forbidden: tuple[str, ...]) -> bool:
+    return any(module == f or module.startswith(f + ".") for f in forbidden)
+
+
+@pytest.mark.parametrize(("folder", "forbidden"), RULES, ids=[r[0] for r in RULES])
+def test_each_layer_imports_only_what_the_architecture_allows(folder, forbidden) -> None:
+    paths = [p for p in sorted((REPO / folder).rglob("*.py")) if not p.name.endswith("_pb2.py")]
+    assert paths
+    bad = [f"{p.relative_to(REPO)}:{line}: {module}" for p in paths
+           for line, module in _imported_modules(ast.parse(p.read_text(), filename=str(p)))
+           if _breaks(module, forbidden)]
+    assert not bad, f"{folder}/ imports what docs/architecture.md rules out: " + "; ".join(bad)
