@@ -11,7 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 from types import MappingProxyType
 
-from services.sim.grasp.world import ObjectSpec
+from services.sim.grasp.shapes import ObjectSpec
 
 __all__ = ["COMPOUNDS", "FAMILIAR", "PRIMITIVES", "compound_path", "object_spec"]
 
