@@ -12,6 +12,7 @@ from __future__ import annotations
 import io
 import json
 import math
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -267,3 +268,153 @@ def lift(req: LiftBoxRequest, store: Any = None, progress: Progress = silent
         write_text(Path(path), table.to_csv())
     return lift_box(model, table, req.kind, float(req.value_m), seed=req.seed,
                     allow_extrapolation=req.allow_extrapolation, rrd=req.rrd)
+
+
+def _load(model: Path, store: Any) -> BoxesModel:
+    from services.app.store import DEFAULT_STORE
+
+    loaded: BoxesModel = (store or DEFAULT_STORE).load(model, "boxes")
+    return loaded
+
+
+@dataclass(frozen=True)
+class MotionResult:
+    """A generated motion's summary; the motion itself is in ``motion``."""
+
+    coefficients: dict[str, float]
+    frames: int
+    duration_s: float
+    rate_hz: float
+    extrapolated: bool
+    motion: Generated
+
+    def to_json(self) -> dict[str, Any]:
+        return {"coefficients": self.coefficients, "frames": self.frames,
+                "duration_s": self.duration_s, "extrapolated": self.extrapolated}
+
+
+def _motion(model: BoxesModel, coefficients: dict[str, float], *, seed: int,
+            allow_extrapolation: bool, out: Path | None, rrd: Path | None) -> MotionResult:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        g = generate_motion(model, coefficients, seed=seed,
+                            allow_extrapolation=allow_extrapolation)
+    if out is not None:
+        write_text(out, motion_csv(g))
+    if rrd is not None:
+        from dashboards.boxes import write_motion_rrd
+
+        write_motion_rrd(rrd, model, g)
+    return MotionResult(g.coefficients, len(g.t_s), float(g.t_s[-1]) if len(g.t_s) else 0.0,
+                        model.rate_hz, g.extrapolated, g)
+
+
+@dataclass(frozen=True)
+class GenerateRequest:
+    model: Path
+    mix: str  # e.g. "small=0.3,big=0.7"; primitives not named get 0
+    allow_extrapolation: bool = False
+    seed: int = 0
+    out: Path | None = None  # CSV: t_s and the 8 arm angles, rad
+    rrd: Path | None = None
+
+
+def generate_request(req: GenerateRequest, store: Any = None) -> MotionResult:
+    """Eqs. 5.5–5.12: the mixture's HMM, sampled and averaged into one motion."""
+    model = _load(req.model, store)
+    return _motion(model, parse_mix(req.mix, model.primitives), seed=req.seed,
+                   allow_extrapolation=req.allow_extrapolation, out=req.out, rrd=req.rrd)
+
+
+@dataclass(frozen=True)
+class CorrectRequest:
+    model: Path
+    start: str  # the mixture being corrected, e.g. "small=1"
+    sentence: str  # e.g. "not high enough, go higher to grasp"
+    seed: int = 0
+    out: Path | None = None
+
+
+@dataclass(frozen=True)
+class Correction:
+    start: dict[str, float]
+    sentence: str
+    target: str
+    step: float
+    to: dict[str, float]
+    motion: MotionResult
+
+    def to_json(self) -> dict[str, Any]:
+        m = self.motion.to_json()
+        return {"from": self.start, "command": self.sentence, "target": self.target,
+                "step": self.step, "to": self.to,
+                **{k: v for k, v in m.items() if k != "coefficients"}}
+
+
+def correct(req: CorrectRequest, store: Any = None) -> Correction:
+    """§5.2.4: move the mixture towards the proto-symbol the words name, and generate."""
+    from learning.motion_words import apply, parse
+
+    model = _load(req.model, store)
+    start = parse_mix(req.start, model.primitives)
+    cmd = parse(req.sentence)
+    new = apply(cmd, start)
+    motion = _motion(model, new, seed=req.seed, allow_extrapolation=False, out=req.out,
+                     rrd=None)
+    return Correction(start, req.sentence, cmd.target, cmd.step, new, motion)
+
+
+def recognize(model: Path, recording: Path, store: Any = None) -> dict[str, Any]:
+    """§5.2.2: the recording's HMM placed in the proto-symbol space, named by the nearest."""
+    return recognize_file(_load(model, store), recording)
+
+
+@dataclass(frozen=True)
+class EffectsRequest:
+    model: Path
+    pair: str  # e.g. "small,big"
+    out: Path  # effects CSV
+    effect: str | None = None  # "size" or "height"; default from the pair
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class EffectsResult:
+    kind: str
+    pair: tuple[str, str]
+    table: EffectTable
+    kept: Path  # the copy kept in the model folder
+    lifted: int  # mixtures that lifted a box
+
+
+def effects(req: EffectsRequest, store: Any = None, progress: Progress = silent
+            ) -> EffectsResult:
+    """Tables 5.1 / 5.3, written to ``out`` and kept in ``MODEL/effects/``."""
+    model = _load(req.model, store)
+    pair = pair_of(req.pair)
+    kind = req.effect or effect_kind(pair)
+    if kind not in EFFECT_FILES:
+        raise BoxesRequestError(f"effect must be size or height, got {kind!r}")
+    table, kept = keep_effects(model, pair, kind, seed=req.seed, progress=progress)
+    write_text(req.out, table.to_csv())
+    lifted = sum(1 for e in table.effect if not math.isnan(e))
+    return EffectsResult(kind, pair, table, kept, lifted)
+
+
+@dataclass(frozen=True)
+class CoefficientResult:
+    coefficients: dict[str, float]
+    regression: LinearEffect
+    warnings: list[str]
+
+
+def coefficient(effects_csv: Path, target: float, *, allow_extrapolation: bool = False
+                ) -> CoefficientResult:
+    """Tables 5.2 / 5.4: the mixture whose effect is ``target`` (the table's unit, cm)."""
+    if not math.isfinite(target):
+        raise BoxesRequestError(f"target must be a finite number, got {target!r}")
+    table = read_effects(effects_csv)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        coeffs, reg = infer(table, target, allow_extrapolation=allow_extrapolation)
+    return CoefficientResult(coeffs, reg, [str(w.message) for w in caught])

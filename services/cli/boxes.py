@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import math
-import warnings
 from pathlib import Path
 from typing import Any
 
@@ -86,56 +84,30 @@ def register(sub: Any) -> None:
     m.set_defaults(handler=coefficient)
 
 
-def _model(path: Path) -> Any:
-    from services.app.store import DEFAULT_STORE
-
-    return DEFAULT_STORE.load(path, "boxes")
-
-
-def _summary(g: Any) -> dict[str, Any]:
-    return {"coefficients": g.coefficients, "frames": len(g.t_s),
-            "duration_s": float(g.t_s[-1]) if len(g.t_s) else 0.0,
-            "extrapolated": g.extrapolated}
-
-
-def _generate(model: Any, coeffs: dict[str, float], args: argparse.Namespace,
-              extrapolate: bool) -> Any:
-    from services.app.boxes import generate_motion, motion_csv, write_text
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        g = generate_motion(model, coeffs, seed=args.seed, allow_extrapolation=extrapolate)
-    if g.extrapolated:
-        err("warning: negative coefficients extrapolate beyond the demonstrations; the "
-            "motion may exceed the robot's joint limits (§5.2.3)")
-    if getattr(args, "out", None) is not None:
-        write_text(args.out, motion_csv(g))
-    return g
-
-
 def generate(args: argparse.Namespace) -> int:
-    from services.app.boxes import parse_mix
+    from services.app.boxes import GenerateRequest, generate_request
 
-    model = _model(args.model)
-    g = _generate(model, parse_mix(args.mix, model.primitives), args, args.extrapolate)
-    if args.rrd is not None:
-        from dashboards.boxes import write_motion_rrd
-
-        write_motion_rrd(args.rrd, model, g)
-    info = _summary(g)
+    res = generate_request(GenerateRequest(args.model, args.mix, args.extrapolate, args.seed,
+                                           args.out, args.rrd))
+    _warn_if_extrapolated(res)
     if args.json:
-        out_json(info)
+        out_json(res.to_json())
     else:
-        out(f"generated {info['frames']} frames ({info['duration_s']:.2f} s at "
-            f"{model.rate_hz:g} Hz) for {args.mix}"
-            + (f"; written to {args.out}" if args.out else ""))
+        out(f"generated {res.frames} frames ({res.duration_s:.2f} s at {res.rate_hz:g} Hz) "
+            f"for {args.mix}" + (f"; written to {args.out}" if args.out else ""))
     return 0
 
 
-def recognize(args: argparse.Namespace) -> int:
-    from services.app.boxes import recognize_file
+def _warn_if_extrapolated(res: Any) -> None:
+    if res.extrapolated:
+        err("warning: negative coefficients extrapolate beyond the demonstrations; the "
+            "motion may exceed the robot's joint limits (§5.2.3)")
 
-    res = recognize_file(_model(args.model), args.recording)
+
+def recognize(args: argparse.Namespace) -> int:
+    from services.app.boxes import recognize as name_it
+
+    res = name_it(args.model, args.recording)
     if args.json:
         out_json(res)
     else:
@@ -147,56 +119,44 @@ def recognize(args: argparse.Namespace) -> int:
 
 
 def command(args: argparse.Namespace) -> int:
-    from learning.motion_words import apply, parse
-    from services.app.boxes import parse_mix
+    from services.app.boxes import CorrectRequest, correct
 
-    model = _model(args.model)
-    start = parse_mix(args.start, model.primitives)
-    cmd = parse(args.sentence)
-    new = apply(cmd, start)
-    g = _generate(model, new, args, False)
-    res = {"from": start, "command": args.sentence, "target": cmd.target,
-           "step": cmd.step, "to": new, **{k: v for k, v in _summary(g).items()
-                                           if k != "coefficients"}}
+    res = correct(CorrectRequest(args.model, args.start, args.sentence, args.seed, args.out))
     if args.json:
-        out_json(res)
+        out_json(res.to_json())
     else:
-        mix_text = ",".join(f"{k}={v:.3g}" for k, v in new.items() if v)
-        out(f"{args.sentence!r}: towards {cmd.target} by {cmd.step:g} → {mix_text}; "
-            f"generated {res['frames']} frames"
+        mix_text = ",".join(f"{k}={v:.3g}" for k, v in res.to.items() if v)
+        out(f"{args.sentence!r}: towards {res.target} by {res.step:g} → {mix_text}; "
+            f"generated {res.motion.frames} frames"
             + (f", written to {args.out}" if args.out else ""))
     return 0
 
 
 def effects(args: argparse.Namespace) -> int:
-    from services.app.boxes import effect_kind, keep_effects, pair_of, write_text
+    from services.app.boxes import EffectsRequest
+    from services.app.boxes import effects as measure
 
-    model = _model(args.model)
-    pair = pair_of(args.pair)
-    kind = args.effect or effect_kind(pair)
-    table, cache = keep_effects(model, pair, kind, seed=args.seed, progress=lines_progress())
-    write_text(args.out, table.to_csv())
-    lifted = sum(1 for e in table.effect if not math.isnan(e))
-    out(f"{kind} effects of {pair[0]}/{pair[1]}: {lifted} of {len(table.effect)} mixtures "
-        f"lifted a box; written to {args.out} (and {cache})")
-    out(table.to_csv().rstrip("\n"))
-    return 0 if lifted >= 2 else 1
+    res = measure(EffectsRequest(args.model, args.pair, args.out, args.effect, args.seed),
+                  progress=lines_progress())
+    out(f"{res.kind} effects of {res.pair[0]}/{res.pair[1]}: {res.lifted} of "
+        f"{len(res.table.effect)} mixtures lifted a box; written to {args.out} (and "
+        f"{res.kept})")
+    out(res.table.to_csv().rstrip("\n"))
+    return 0 if res.lifted >= 2 else 1
 
 
 def coefficient(args: argparse.Namespace) -> int:
-    from services.app.boxes import infer, read_effects
+    from services.app.boxes import coefficient as infer
 
-    table = read_effects(args.effects)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        coeffs, reg = infer(table, args.target, allow_extrapolation=args.extrapolate)
-    for w in caught:
-        err(f"warning: {w.message}")
+    res = infer(args.effects, args.target, allow_extrapolation=args.extrapolate)
+    for w in res.warnings:
+        err(f"warning: {w}")
     if args.json:
-        out_json(coeffs)
+        out_json(res.coefficients)
     else:
+        reg = res.regression
         a, b = reg.names
         out(f"effect = {reg.intercept:.2f} + {reg.slope:.2f}·c({a}) over {reg.n} mixtures "
-            f"(R² {reg.r2:.3f}); for {args.target:g}: {a}={coeffs[a]:.2f}, "
-            f"{b}={coeffs[b]:.2f}")
+            f"(R² {reg.r2:.3f}); for {args.target:g}: {a}={res.coefficients[a]:.2f}, "
+            f"{b}={res.coefficients[b]:.2f}")
     return 0

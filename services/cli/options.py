@@ -93,3 +93,17 @@ def one_setup(text: str) -> str:
     if len(names) != 1:
         raise argparse.ArgumentTypeError(f"expected one setup, got {text!r}")
     return names[0]
+
+
+def pose(text: str) -> tuple[tuple[float, float, float], tuple[float, float, float, float]]:
+    """``x,y,z,qw,qx,qy,qz``: position m and quaternion, seven numbers; the use case checks
+    that they are finite and that the quaternion has a length."""
+    parts = [p.strip() for p in text.split(",")]
+    if len(parts) != 7:
+        raise argparse.ArgumentTypeError(f"pose {text!r}: expected 7 numbers "
+                                         f"x,y,z,qw,qx,qy,qz, found {len(parts)}")
+    try:
+        v = [float(p) for p in parts]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"pose {text!r}: not all numbers") from None
+    return (v[0], v[1], v[2]), (v[3], v[4], v[5], v[6])

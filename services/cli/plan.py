@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from services.cli.options import pose
 from services.cli.output import out_json
 
 
@@ -24,17 +25,15 @@ def register(sub: Any) -> None:
     src.add_argument("--object", type=Path, help="compound object JSON (needs --primitives)")
     g.add_argument("--primitives", type=Path, default=None,
                    help="folder of primitive model folders, one per primitive name")
-    g.add_argument("--pose", required=True, metavar="X,Y,Z,QW,QX,QY,QZ",
+    g.add_argument("--pose", type=pose, required=True, metavar="X,Y,Z,QW,QX,QY,QZ",
                    help="starting hand pose in the object frame: position m, quaternion")
     g.set_defaults(handler=grasp)
 
 
 def grasp(args: argparse.Namespace) -> int:
     from services.app.grasp import PlanGraspRequest, plan_grasp
-    from services.trainer.grasp import parse_pose
-
-    position, quat = parse_pose(args.pose)
-    plan = plan_grasp(PlanGraspRequest(tuple(position), tuple(quat), model=args.model,
+    position, quat = args.pose
+    plan = plan_grasp(PlanGraspRequest(position, quat, model=args.model,
                                        object_path=args.object, primitives=args.primitives))
     out_json(plan.to_json())
     return 0

@@ -9,9 +9,8 @@ training set's size and mean Ferrari–Canny ε, and the BIC/CV curves.
 from __future__ import annotations
 
 import json
-import math
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -19,19 +18,15 @@ from typing import Any
 import numpy as np
 
 from learning.errors import PbdlabError
-from learning.grasp import GraspModel, GraspPlan
+from learning.grasp import GraspModel
 from services.sim.hand import hand_sha256  # imports no pybullet (which prints)
 from services.trainer.artifact import ArtifactError, file_sha256, read_artifact, write_artifact
 
-__all__ = ["GRASP_KIND", "GraspModelFile", "load_grasp_model", "parse_pose", "plan_json",
+__all__ = ["GRASP_KIND", "GraspModelFile", "load_grasp_model",
            "train_grasp"]
 
 GRASP_KIND = "grasp"
 GRASP_VERSION = 1
-
-
-class PoseError(PbdlabError):
-    """A hand pose given on the command line that cannot be planned from."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -114,41 +109,3 @@ def load_grasp_model(folder: Path) -> GraspModelFile:
     except (KeyError, ValueError) as exc:
         raise ArtifactError(f"{Path(folder) / 'arrays.npz'}: {exc}") from None
     return GraspModelFile(Path(folder), art.manifest, model)
-
-
-def parse_pose(text: str) -> tuple[np.ndarray, np.ndarray]:
-    """``x,y,z,qw,qx,qy,qz`` (m, unit quaternion) → position (3,), quaternion (4,).
-
-    A quaternion that is not unit is normalised; one of norm below 1e-6 is refused, as are
-    NaN, infinities and anything that is not seven numbers.
-    """
-    parts = [p.strip() for p in text.split(",")]
-    if len(parts) != 7:
-        raise PoseError(f"pose {text!r}: expected 7 numbers x,y,z,qw,qx,qy,qz, found {len(parts)}")
-    try:
-        values = [float(p) for p in parts]
-    except ValueError:
-        raise PoseError(f"pose {text!r}: not all numbers") from None
-    names = ("x", "y", "z", "qw", "qx", "qy", "qz")
-    bad = [n for n, v in zip(names, values, strict=True) if not math.isfinite(v)]
-    if bad:
-        raise PoseError(f"pose {text!r}: {', '.join(bad)} not finite")
-    q = np.asarray(values[3:])
-    norm = float(np.linalg.norm(q))
-    if norm < 1e-6:
-        raise PoseError(f"pose {text!r}: quaternion of norm {norm:.1e} has no orientation")
-    return np.asarray(values[:3]), q / norm
-
-
-def plan_json(plan: GraspPlan, elapsed_us: float, extra: Mapping[str, Any] | None = None
-              ) -> dict[str, Any]:
-    """The planned grasp as the JSON ``pbdlab plan grasp`` prints."""
-    out = {"position_m": plan.position.tolist(),
-           "quaternion_wxyz": plan.quaternion_wxyz.tolist(),
-           "finger_joints_rad": plan.theta.tolist(),
-           "finger_joint_names": ["spread", "flex1", "flex2", "flex3"][: len(plan.theta)],
-           "membership": float(plan.membership), "projected": bool(plan.projected),
-           "component": int(plan.component), "mahalanobis": float(plan.mahalanobis),
-           "plan_us": elapsed_us}
-    out.update(extra or {})
-    return out
