@@ -1,12 +1,20 @@
-"""Shared fixtures: real zenoh sessions on loopback, free ports, subprocess hygiene."""
+"""Shared fixtures: real zenoh sessions on loopback, free ports, subprocess hygiene, the CLI
+in this process, and the trained models that several test files share (once per session).
+
+The session fixtures record their demonstrations through the real rig and recorder, in this
+process, over a zenoh session on loopback (a trial takes under a second; ``pbdlab collect``
+spends most of its time starting two processes per trial), and train through ``pbdlab train``
+as a user runs it. End-to-end runs of ``pbdlab collect`` live in one test per workflow."""
 
 from __future__ import annotations
 
+import contextlib
+import io
 import os
 import signal
 import subprocess
 import sys
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -65,9 +73,78 @@ def procs() -> Iterator[Procs]:
     ps.end_all()
 
 
+def run_cli(*args: str, timeout: float = 600) -> subprocess.CompletedProcess[str]:
+    """``pbdlab ARGS`` as a user runs it; its own process group."""
+    return subprocess.run(pbdlab_cmd(*args), capture_output=True, text=True, timeout=timeout,
+                          cwd=REPO, start_new_session=True)
+
+
+@dataclass(frozen=True)
+class CliResult:
+    """What ``pbdlab ARGS`` gave in this process: exit code and what it printed."""
+
+    returncode: int
+    stdout: str
+    stderr: str
+
+
+def call_cli(*args: str) -> CliResult:
+    """``pbdlab ARGS`` in this process: the real parser and handlers, without the ~4 s a new
+    interpreter spends importing them. For commands that start no processes of their own
+    (``--jobs 1`` where a command has it): forking this process, which holds zenoh's threads,
+    is not safe."""
+    from services.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    sigterm = signal.getsignal(signal.SIGTERM)  # main() installs its own
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                code = main(list(args))
+            except SystemExit as exc:  # argparse's errors and --help
+                code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
+    finally:
+        signal.signal(signal.SIGTERM, sigterm)
+    return CliResult(code, out.getvalue(), err.getvalue())
+
+
+def last_line(text: str) -> str:
+    lines = text.strip().splitlines()
+    return lines[-1] if lines else ""
+
+
+def record_trials(out: Path, setups: Sequence[str], trials: Sequence[int], seed: int = 0, *,
+                  devices: tuple[str, ...] | None = None) -> list[Path]:
+    """Record ``setup_tN.raw.mcap`` files as ``pbdlab collect`` names them: the rig's devices
+    publish over a zenoh peer on loopback at full speed, the recorder captures from another,
+    every sample must arrive."""
+    from recorder.capture import Capture, CaptureConfig
+    from services.sensors.rig import ALL_DEVICES, RigConfig, run_rig
+
+    out.mkdir(parents=True, exist_ok=True)
+    endpoint = free_loopback_endpoint()
+    paths = []
+    with open_session(TransportConfig(listen=(endpoint,))) as hub, \
+            open_session(TransportConfig(connect=(endpoint,))) as peer:
+        for setup in setups:
+            for trial in trials:
+                path = out / f"{setup}_t{trial}.raw.mcap"
+                cap = Capture(hub, CaptureConfig(out=path, until_stop=True))
+                cap.start()
+                run_rig(peer, RigConfig(setup=setup, trial=trial, seed=seed, speed=0,
+                                        devices=devices or ALL_DEVICES,
+                                        wait_subscribers_s=30))
+                cap.wait()
+                status = cap.close()
+                assert status.missing() == {}, f"{path.name} lost samples: {status.missing()}"
+                paths.append(path)
+    return paths
+
+
 @dataclass(frozen=True)
 class TrainedMosaic:
-    """A dataset collected through the real rig and recorder, aligned, and trained on."""
+    """The thesis' demonstrations recorded through the rig and recorder, aligned, trained on
+    by ``pbdlab train bottle`` with the product's settings."""
 
     raw: Path
     aligned: Path
@@ -75,23 +152,22 @@ class TrainedMosaic:
     train_stdout: str
 
 
-def run_cli(*args: str, timeout: float = 600) -> subprocess.CompletedProcess[str]:
-    """``pbdlab ARGS`` as a user runs it; its own process group."""
-    return subprocess.run(pbdlab_cmd(*args), capture_output=True, text=True, timeout=timeout,
-                          cwd=REPO, start_new_session=True)
-
-
 @pytest.fixture(scope="session")
 def trained_mosaic(tmp_path_factory: pytest.TempPathFactory) -> TrainedMosaic:
-    """The thesis' 21 demonstrations (7 setups × 3 trials): ``pbdlab collect``, ``align``,
-    ``train bottle``, once per test session (about a minute)."""
+    """The thesis' 21 demonstrations (7 setups × 3 trials, seed 0): recorded, aligned
+    (:func:`align_dataset`, as ``pbdlab align`` does), ``pbdlab train bottle``; once per test
+    session. The training (BIC over every candidate size, as the product does) is most of
+    it: Table 4.2 and the b1/b4/b6 runs pin its result."""
+    from services.app.align import align_dataset
+    from services.sim.bottle.demonstration import TRAINING_SETUPS
+
     root = tmp_path_factory.mktemp("mosaic")
     raw, aligned, model = root / "raw", root / "aligned", root / "model"
-    for args in (("collect", "bottle", "--out", str(raw), "--speed", "max"),
-                 ("align", str(raw), "--out", str(aligned)),
-                 ("train", "bottle", str(aligned), "--out", str(model))):
-        res = run_cli(*args)
-        assert res.returncode == 0, f"pbdlab {' '.join(args)}: {res.stderr[-2000:]}"
+    record_trials(raw, TRAINING_SETUPS, (1, 2, 3))
+    result = align_dataset(raw, aligned, jobs=1)
+    assert result.ok, [f.error for f in result.files if f.error]
+    res = run_cli("train", "bottle", str(aligned), "--out", str(model))
+    assert res.returncode == 0, f"pbdlab train bottle: {res.stderr[-2000:]}"
     return TrainedMosaic(raw, aligned, model, res.stdout)
 
 
@@ -103,17 +179,19 @@ class TrainedMimesis:
     train_stdout: str
 
 
+BOX_PRIMITIVES = ("small", "big", "low", "high")
+
+
 @pytest.fixture(scope="session")
 def trained_mimesis(tmp_path_factory: pytest.TempPathFactory) -> TrainedMimesis:
-    """Box demonstrations through the Kinect process and the recorder (``pbdlab collect
-    boxes``, 3 trials of each primitive, and trial 4 held out), ``train boxes``: once per
-    test session (about 40 s)."""
+    """Box demonstrations through the Kinect device and the recorder (3 trials of each
+    primitive, seed 0, and trial 1 of seed 1 held out, as ``pbdlab collect boxes`` records
+    them), ``pbdlab train boxes``: once per test session."""
     root = tmp_path_factory.mktemp("mimesis")
     raw, held, model = root / "raw", root / "held", root / "model"
-    for args in (("collect", "boxes", "--out", str(raw), "--speed", "max", "--trials", "3"),
-                 ("collect", "boxes", "--out", str(held), "--speed", "max", "--trials", "1",
-                  "--seed", "1"),
-                 ("train", "boxes", str(raw), "--out", str(model))):
-        res = run_cli(*args)
-        assert res.returncode == 0, f"pbdlab {' '.join(args)}: {res.stderr[-2000:]}"
+    setups = [f"box_{p}" for p in BOX_PRIMITIVES]
+    record_trials(raw, setups, (1, 2, 3), devices=("kinect",))
+    record_trials(held, setups, (1,), seed=1, devices=("kinect",))
+    res = run_cli("train", "boxes", str(raw), "--out", str(model))
+    assert res.returncode == 0, f"pbdlab train boxes: {res.stderr[-2000:]}"
     return TrainedMimesis(raw, model, held, res.stdout)

@@ -1,5 +1,8 @@
 """The mimesis workflow through the CLI: box demonstrations recorded over zenoh, trained,
-recognised, generated, corrected in words, and the effects regression (thesis ch. 5)."""
+recognised, generated, corrected in words, and the effects regression (thesis ch. 5).
+
+The commands run in this process (``call_cli``); the effects measured on the robot and the
+``run boxes`` that uses them run as a user runs them, in their own processes."""
 
 from __future__ import annotations
 
@@ -11,7 +14,7 @@ import numpy as np
 import pytest
 
 from learning.arm_angles import ANGLE_NAMES
-from tests.conftest import TrainedMimesis, run_cli
+from tests.conftest import TrainedMimesis, call_cli, last_line, run_cli
 
 PRIMITIVES = {"small", "big", "low", "high"}
 # Thesis Table 5.1: coefficient of the small box, effect (box size lifted, cm).
@@ -19,8 +22,7 @@ TABLE_5_1 = ((1.0, 25.0), (0.8, 28.0), (0.5, 35.0), (0.2, 39.0), (0.0, 43.0))
 
 
 def _fail_line(res: object) -> str:
-    lines = getattr(res, "stderr", "").strip().splitlines()
-    return lines[-1] if lines else ""
+    return last_line(getattr(res, "stderr", ""))
 
 
 def test_training_reports_the_states_the_space_and_its_inputs(
@@ -44,7 +46,7 @@ def test_training_reports_the_states_the_space_and_its_inputs(
 def test_an_unseen_demonstration_is_named_by_its_nearest_proto_symbol(
         trained_mimesis: TrainedMimesis, task: str) -> None:
     rec = trained_mimesis.held_out / f"box_{task}_t1.raw.mcap"
-    res = run_cli("boxes", "recognize", "--model", str(trained_mimesis.model), str(rec),
+    res = call_cli("boxes", "recognize", "--model", str(trained_mimesis.model), str(rec),
                   "--json")
     assert res.returncode == 0, res.stderr
     got = json.loads(res.stdout)
@@ -55,7 +57,7 @@ def test_an_unseen_demonstration_is_named_by_its_nearest_proto_symbol(
 def test_a_mixture_generates_a_motion_file_and_a_rerun_view(
         trained_mimesis: TrainedMimesis, tmp_path: Path) -> None:
     out, rrd = tmp_path / "motion.csv", tmp_path / "motion.rrd"
-    res = run_cli("boxes", "generate", "--model", str(trained_mimesis.model),
+    res = call_cli("boxes", "generate", "--model", str(trained_mimesis.model),
                   "--mix", "small=0.3,big=0.7", "--out", str(out), "--rrd", str(rrd), "--json")
     assert res.returncode == 0, res.stderr
     info = json.loads(res.stdout)
@@ -86,13 +88,13 @@ def run_cli_rerun(*args: str) -> object:
 ])
 def test_bad_mixtures_are_refused_saying_what_was_expected(
         trained_mimesis: TrainedMimesis, mix: str, message: str) -> None:
-    res = run_cli("boxes", "generate", "--model", str(trained_mimesis.model), "--mix", mix)
+    res = call_cli("boxes", "generate", "--model", str(trained_mimesis.model), "--mix", mix)
     assert res.returncode == 2 and message in _fail_line(res), res.stderr
 
 
 def test_extrapolation_only_when_asked_and_with_a_warning(
         trained_mimesis: TrainedMimesis) -> None:
-    res = run_cli("boxes", "generate", "--model", str(trained_mimesis.model),
+    res = call_cli("boxes", "generate", "--model", str(trained_mimesis.model),
                   "--mix", "small=1.2,big=-0.2", "--extrapolate", "--json")
     assert res.returncode == 0, res.stderr
     assert json.loads(res.stdout)["extrapolated"] is True
@@ -101,14 +103,14 @@ def test_extrapolation_only_when_asked_and_with_a_warning(
 
 def test_a_spoken_correction_moves_the_mixture_towards_the_named_proto_symbol(
         trained_mimesis: TrainedMimesis) -> None:
-    res = run_cli("boxes", "command", "--model", str(trained_mimesis.model), "--from",
+    res = call_cli("boxes", "command", "--model", str(trained_mimesis.model), "--from",
                   "low=1", "not high enough, go higher to grasp", "--json")
     assert res.returncode == 0, res.stderr
     got = json.loads(res.stdout)
     assert got["target"] == "high" and got["step"] == 0.25
     assert got["to"]["low"] == pytest.approx(0.75) and got["to"]["high"] == pytest.approx(0.25)
     assert got["frames"] > 60
-    bad = run_cli("boxes", "command", "--model", str(trained_mimesis.model), "--from",
+    bad = call_cli("boxes", "command", "--model", str(trained_mimesis.model), "--from",
                   "low=1", "go sideways")
     assert bad.returncode == 2 and "unknown word" in bad.stderr and '"sideways"' in bad.stderr
 
@@ -126,7 +128,7 @@ def test_the_coefficient_for_a_wanted_size_comes_from_the_effects_regression(
     slope, intercept = np.polyfit(c, [r[1] for r in TABLE_5_1], 1)
     # Table 5.2 from the same regression: 27 cm → 0.89 small, 30 cm → 0.72 small
     for target, thesis in ((27, 0.89), (30, 0.72)):
-        res = run_cli("boxes", "coefficient", "--effects", str(table), "--target",
+        res = call_cli("boxes", "coefficient", "--effects", str(table), "--target",
                       str(target), "--json")
         assert res.returncode == 0, res.stderr
         got = json.loads(res.stdout)
@@ -142,7 +144,7 @@ def test_the_coefficient_for_a_wanted_size_comes_from_the_effects_regression(
 ])
 def test_bad_effects_tables_and_targets_are_refused(tmp_path: Path, rows: tuple,
                                                     target: float, message: str) -> None:
-    res = run_cli("boxes", "coefficient", "--effects", str(_table(tmp_path, rows)),
+    res = call_cli("boxes", "coefficient", "--effects", str(_table(tmp_path, rows)),
                   "--target", str(target))
     assert res.returncode == 2 and message in _fail_line(res), res.stderr
 
@@ -150,10 +152,10 @@ def test_bad_effects_tables_and_targets_are_refused(tmp_path: Path, rows: tuple,
 def test_an_effects_file_that_is_not_a_table_is_refused(tmp_path: Path) -> None:
     path = tmp_path / "e.csv"
     path.write_text("")
-    res = run_cli("boxes", "coefficient", "--effects", str(path), "--target", "30")
+    res = call_cli("boxes", "coefficient", "--effects", str(path), "--target", "30")
     assert res.returncode == 2 and "empty" in _fail_line(res)
     path.write_text("small,big,effect\n0.5,0.6,30\n")
-    res = run_cli("boxes", "coefficient", "--effects", str(path), "--target", "30")
+    res = call_cli("boxes", "coefficient", "--effects", str(path), "--target", "30")
     assert res.returncode == 2 and "line 2" in _fail_line(res) and "sum to 1" in _fail_line(res)
 
 
@@ -181,5 +183,5 @@ def test_effects_are_measured_on_the_robot_and_an_unseen_size_is_lifted(
     assert got["success"] and got["lifted_m"] >= 0.05
     assert got["coefficients"]["small"] + got["coefficients"]["big"] == pytest.approx(1.0)
     assert 0.0 < got["coefficients"]["small"] < 1.0
-    far = run_cli("run", "boxes", "--model", str(trained_mimesis.model), "--size", "0.9")
+    far = call_cli("run", "boxes", "--model", str(trained_mimesis.model), "--size", "0.9")
     assert far.returncode == 2 and "outside the measured range" in _fail_line(far)

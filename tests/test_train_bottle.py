@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.trainer.bottle import load_model
-from tests.conftest import TrainedMosaic, run_cli
+from services.trainer.bottle import load_bottle_model
+from tests.conftest import TrainedMosaic, call_cli, last_line
 
 PHASE_II = (2, 3, 4)
 TABLE_4_2 = [
@@ -40,7 +40,7 @@ def test_threshold_is_derived_from_same_setup_same_cycle_repeats(
     report = _report(trained_mosaic)
     th = report["threshold_derivation"]
     assert report["threshold"] == pytest.approx(th["largest_within_group"] * 1.10)
-    model = load_model(trained_mosaic.model)
+    model = load_bottle_model(trained_mosaic.model)
     dist = np.asarray(_arrays(trained_mosaic)["dtw.distance"])
     labels = [str(x) for x in _arrays(trained_mosaic)["dtw.labels"]]
     same = [(i, j) for i in range(len(labels)) for j in range(i + 1, len(labels))
@@ -81,8 +81,9 @@ def test_manifest_names_every_recording_with_its_sha256(trained_mosaic: TrainedM
 
 
 def _train(dataset: Path, out: Path) -> tuple[int, str]:
-    res = run_cli("train", "bottle", str(dataset), "--out", str(out), timeout=300)
-    return res.returncode, res.stderr.strip().splitlines()[-1] if res.stderr.strip() else ""
+    """``pbdlab train bottle`` on a dataset it must refuse before fitting anything."""
+    res = call_cli("train", "bottle", str(dataset), "--out", str(out), "--jobs", "1")
+    return res.returncode, last_line(res.stderr)
 
 
 def test_a_folder_without_aligned_files_is_refused(trained_mosaic: TrainedMosaic,
