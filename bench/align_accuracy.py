@@ -25,9 +25,11 @@ from scipy.ndimage import median_filter
 from scipy.signal import correlate, correlation_lags
 from tqdm import tqdm
 
-from recorder.align import CHANNELS, Aligned, align
-from recorder.align import tap_signals as aligner_tap_signals
+from recorder.align import align
+from recorder.alignment import Aligned
 from recorder.reading import RecordingArrays, read_recording
+from recorder.tap_search import CHANNELS
+from recorder.tap_search import tap_signals as aligner_tap_signals
 from services.sim.bottle.demonstration import TRAINING_SETUPS
 from services.sim.devices import DEVICE_SPECS, DeviceClock, DeviceSpec
 from services.sim.recording import simulated_recording

@@ -1,4 +1,4 @@
-"""Aligned MCAP files: writing an :class:`~recorder.align.Aligned` and reading one back.
+"""Aligned MCAP files: writing an :class:`~recorder.alignment.Aligned` and reading one back.
 
 Layout (``pbdlab-aligned`` profile): for rig ``R``,
 
@@ -35,7 +35,7 @@ from recorder.raw import metadata_json, open_output
 from recorder.reading import RecordingReadError
 
 if TYPE_CHECKING:  # reading an aligned file needs no scipy
-    from recorder.align import Aligned
+    from recorder.alignment import Aligned
 
 __all__ = ["AlignedFile", "read_aligned", "write_aligned", "PROFILE"]
 

@@ -10,8 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from recorder.align import AlignmentError, AlignParams, align
+from recorder.align import align
 from recorder.aligned_io import read_aligned, write_aligned
+from recorder.alignment import AlignmentError, AlignParams
 from recorder.reading import read_recording
 from recorder.resample import cap_angle, lowpass, resample_linear, resample_rotation, slerp
 from recorder.taps import PulseSpec, fit_pulse, raised_cosine

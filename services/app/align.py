@@ -18,8 +18,9 @@ from pathlib import Path
 from typing import Any
 
 from learning.errors import PbdlabError
-from recorder.align import AlignParams, align
+from recorder.align import align
 from recorder.aligned_io import write_aligned
+from recorder.alignment import AlignParams
 from recorder.reading import read_recording
 from services.app.progress import Progress, silent
 

@@ -55,7 +55,7 @@ def summary(report: dict[str, Any]) -> list[str]:
 
 def align(args: argparse.Namespace) -> int:
     from learning.errors import ParameterError
-    from recorder.align import AlignParams
+    from recorder.alignment import AlignParams
     from services.app.align import align_dataset, align_file
 
     try:
