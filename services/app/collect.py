@@ -17,8 +17,7 @@ from mcap.reader import make_reader
 from learning.errors import PbdlabError
 from services.app.progress import Progress, silent
 from services.sim.bottle.demonstration import TRAINING_SETUPS
-from services.sim.setups import check_setup
-from services.sim.setups import make_demonstration as make_world
+from services.sim.setups import check_setup, make_demonstration
 from services.transport import free_loopback_endpoint
 
 RECORDER_READY_TIMEOUT_S = 60.0
@@ -125,7 +124,7 @@ def collect_trial(cfg: CollectConfig, setup: str, trial: int) -> TrialResult:
         _end(rig)
         _end(rec)
     stats = read_stats(path)
-    demo = make_world(setup, trial, cfg.seed)
+    demo = make_demonstration(setup, trial, cfg.seed)
     return TrialResult(f"{setup}_t{trial}", path, int(stats["messages"]), int(stats["gaps"]),
                        dict(stats["missing"]), time.monotonic() - t0, demo.duration_s)
 

@@ -14,7 +14,7 @@ import json
 import os
 import shutil
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -23,8 +23,8 @@ import numpy as np
 
 from learning.errors import PbdlabError
 
-__all__ = ["Artifact", "ArtifactError", "array_sha256", "file_sha256", "read_artifact",
-           "write_artifact"]
+__all__ = ["Artifact", "ArtifactError", "FittedModel", "array_sha256", "file_sha256",
+           "read_artifact", "write_artifact"]
 
 MANIFEST = "manifest.json"
 ARRAYS = "arrays.npz"
@@ -58,6 +58,27 @@ def file_sha256(path: Path) -> str:
         for block in iter(lambda: f.read(1 << 20), b""):
             h.update(block)
     return h.hexdigest()
+
+
+@dataclass(eq=False)
+class FittedModel:
+    """A model fitted in memory, ready to be written as a model folder: its arrays, the
+    manifest's ``info``, its report (written as JSON at ``report_name``) and other files."""
+
+    kind: str
+    version: int
+    arrays: dict[str, np.ndarray]
+    info: dict[str, Any]
+    report: dict[str, Any]
+    report_name: str = "report.json"
+    files: dict[str, bytes] = field(default_factory=dict)
+
+    def write(self, folder: Path) -> Path:
+        """The model folder, written atomically."""
+        report = (json.dumps(self.report, indent=1) + "\n").encode()
+        return write_artifact(Path(folder), kind=self.kind, version=self.version,
+                              arrays=self.arrays, info=self.info,
+                              extra_files={self.report_name: report, **self.files})
 
 
 def write_artifact(folder: Path, *, kind: str, version: int, arrays: dict[str, np.ndarray],

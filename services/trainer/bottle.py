@@ -19,7 +19,6 @@ grip-to-torque ratio) and ``report/``: ``report.json``
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
@@ -38,12 +37,12 @@ from learning.clustering import (
 )
 from learning.dtw import distance_matrix, normalise
 from learning.mosaic import Module, MosaicController, fit_module
-from services.trainer.artifact import read_artifact, write_artifact
+from services.trainer.artifact import FittedModel, read_artifact
 from services.trainer.bottle_dataset import Cycle, Dataset, DatasetError, load_cycles
 from services.trainer.bottle_report import bic_png, heatmap_png, table_4_2
 
-__all__ = ["BOTTLE_KIND", "BOTTLE_VERSION", "BottleModel", "FittedBottle", "TrainConfig",
-           "TrainResult", "fit_bottle", "load_bottle_model", "train_bottle", "write_bottle"]
+__all__ = ["BOTTLE_KIND", "BOTTLE_VERSION", "BottleModel", "TrainConfig",
+           "TrainResult", "fit_bottle", "load_bottle_model", "train_bottle"]
 
 BOTTLE_KIND = "bottle"
 BOTTLE_VERSION = 1
@@ -200,34 +199,16 @@ def train_bottle(dataset: Path, out: Path, cfg: TrainConfig | None = None, *,
     read_s = time.perf_counter() - t0
     tick(f"read {len(data.cycles)} cycles of {len(data.setups)} setups")
     fitted = fit_bottle(data, cfg, progress=tick)
-    fitted.timings_s["read_s"] = read_s
-    fitted.timings_s["total_s"] += read_s
-    write_bottle(fitted, Path(out))
+    times = fitted.report["timings_s"]
+    times["read_s"] = read_s
+    times["total_s"] += read_s
+    fitted.write(Path(out))
     tick(f"wrote {out}")
-    return TrainResult(Path(out), fitted.report, fitted.timings_s)
-
-
-@dataclass
-class FittedBottle:
-    """A bottle model fitted in memory: its arrays, report, report files and manifest info."""
-
-    arrays: dict[str, np.ndarray]
-    report: dict[str, Any]
-    files: dict[str, bytes]
-    info: dict[str, Any]
-    timings_s: dict[str, float]
-
-
-def write_bottle(fitted: FittedBottle, out: Path) -> Path:
-    """Write a fitted bottle model as a model folder (atomically), its report beside it."""
-    report = (json.dumps(fitted.report, indent=1) + "\n").encode()
-    return write_artifact(Path(out), kind=BOTTLE_KIND, version=BOTTLE_VERSION,
-                          arrays=fitted.arrays, info=fitted.info,
-                          extra_files={"report/report.json": report, **fitted.files})
+    return TrainResult(Path(out), fitted.report, times)
 
 
 def fit_bottle(data: Dataset, cfg: TrainConfig | None = None, *,
-               progress: Callable[[str], None] | None = None) -> FittedBottle:
+               progress: Callable[[str], None] | None = None) -> FittedModel:
     """DTW, Algorithm 1 and the modules' GMMs on the cycles of ``data``; nothing written."""
     cfg = cfg or TrainConfig()
     tick = progress or (lambda _s: None)
@@ -314,7 +295,8 @@ def fit_bottle(data: Dataset, cfg: TrainConfig | None = None, *,
             "metrics": {"clusters": len(clusters), "threshold": th.value,
                         "merge_levels": result.levels, "scipy_agrees": report["scipy_agrees"]},
             "modules": names}
-    return FittedBottle(arrays, report, files, info, times)
+    return FittedModel(BOTTLE_KIND, BOTTLE_VERSION, arrays, info, report,
+                       report_name="report/report.json", files=files)
 
 
 def load_bottle_model(folder: Path) -> BottleModel:

@@ -11,7 +11,6 @@ cross-validation over demonstrations unless fixed.
 from __future__ import annotations
 
 import contextlib
-import json
 import logging
 import time
 import warnings
@@ -31,7 +30,7 @@ from learning.model_selection import select_n_states
 from learning.protosymbols import ProtoSymbolSpace
 from recorder.reading import read_recording
 from services.sim.boxes.demonstration import BOX_TASKS
-from services.trainer.artifact import ArtifactError, file_sha256, read_artifact, write_artifact
+from services.trainer.artifact import ArtifactError, FittedModel, file_sha256, read_artifact
 
 __all__ = ["BOXES_KIND", "BoxesModel", "Motion", "fit_hmm", "load_boxes_model", "read_motion",
            "train_boxes"]
@@ -162,13 +161,28 @@ def train_boxes(source: Path, out: Path, *, n_states: int | None = THESIS_STATES
     t0 = time.perf_counter()
     motions = [read_motion(f) for f in files]
     read_s = time.perf_counter() - t0
+    trained_on = [{"file": str(f), "sha256": file_sha256(f)} for f in files]
+    fitted = fit_boxes(motions, trained_on, n_states=n_states, seed=seed,
+                       cross_validate=cross_validate, progress=tick, where=str(source))
+    fitted.report["read_s"] = read_s
+    fitted.write(Path(out))
+    tick(f"wrote {out}")
+    return fitted.report
+
+
+def fit_boxes(motions: list[Motion], trained_on: list[dict[str, str]], *,
+              n_states: int | None = THESIS_STATES, seed: int = 0, cross_validate: bool = True,
+              progress: Callable[[str], None] | None = None, where: str = "dataset"
+              ) -> FittedModel:
+    """One HMM per primitive and the proto-symbol space over the motions in memory."""
+    tick = progress or (lambda _s: None)
     by_primitive: dict[str, list[Motion]] = {}
     for m in motions:
         by_primitive.setdefault(m.primitive, []).append(m)
     if len(by_primitive) < 2:
-        raise BoxesTrainError(f"{source}: demonstrations of {len(by_primitive)} primitive(s) "
+        raise BoxesTrainError(f"{where}: demonstrations of {len(by_primitive)} primitive(s) "
                                 f"({', '.join(by_primitive)}); a proto-symbol space needs 2")
-    tick(f"read {len(motions)} demonstrations of {', '.join(by_primitive)} in {read_s:.1f} s")
+    tick(f"read {len(motions)} demonstrations of {', '.join(by_primitive)}")
     with threadpool_limits(1):
         t1 = time.perf_counter()
         states_report: dict[str, Any] | None = None
@@ -209,18 +223,14 @@ def train_boxes(source: Path, out: Path, *, n_states: int | None = THESIS_STATES
         "negative_eigen_fraction": float(space.negative_eigen_fraction_),
         "mds": "classical MDS, refined by SMACOF from the classical solution",
         "converged": {n: bool(h.converged_) for n, h in hmms.items()},
-        "read_s": read_s, "cv_s": cv_s, "fit_s": fit_s,
+        "cv_s": cv_s, "fit_s": fit_s,
     }
-    info = {"trained_on": [{"file": str(f), "sha256": file_sha256(f)} for f in files],
+    info = {"trained_on": trained_on,
             "parameters": {"n_states": n_states, "seed": seed, "rate_hz": RATE_HZ,
                            "cutoffs_hz": list(CUTOFFS_HZ), "angles": list(ANGLE_NAMES)},
             "primitives": names, "labels": labels,
             "metrics": {k: report[k] for k in ("n_states", "stress", "stress1", "fit_s")}}
-    write_artifact(Path(out), kind=BOXES_KIND, version=BOXES_VERSION, arrays=arrays,
-                   info=info,
-                   extra_files={"report.json": (json.dumps(report, indent=1) + "\n").encode()})
-    tick(f"wrote {out}")
-    return report
+    return FittedModel(BOXES_KIND, BOXES_VERSION, arrays, info, report)
 
 
 def load_boxes_model(folder: Path) -> BoxesModel:

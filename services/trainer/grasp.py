@@ -13,14 +13,17 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from learning.errors import PbdlabError
 from learning.grasp import GraspModel
 from services.sim.hand import hand_sha256  # imports no pybullet (which prints)
-from services.trainer.artifact import ArtifactError, file_sha256, read_artifact, write_artifact
+from services.trainer.artifact import ArtifactError, FittedModel, file_sha256, read_artifact
+
+if TYPE_CHECKING:  # the dataset reader imports pybullet, which prints on import
+    from services.sim.grasp.data import GraspDataset
 
 __all__ = ["GRASP_KIND", "GraspModelFile", "load_grasp_model",
            "train_grasp"]
@@ -69,6 +72,19 @@ def train_grasp(data: Path, out: Path, *, seed: int = 0, n_components: int | Non
     if ds.n_kept < 20:
         raise PbdlabError(f"{data}: {ds.n_kept} force-closure grasps; too few to learn from")
     tick(f"read {ds.n_kept} grasps of {ds.spec.name}")
+    trained_on = [{"file": str(data / "arrays.npz"), "sha256": file_sha256(data / "arrays.npz")}]
+    fitted = fit_grasp(ds, trained_on, seed=seed, n_components=n_components, sigma=sigma,
+                       progress=tick)
+    fitted.write(Path(out))
+    tick(f"wrote {out}")
+    return fitted.report
+
+
+def fit_grasp(ds: GraspDataset, trained_on: list[dict[str, str]], *, seed: int = 0,
+              n_components: int | None = None, sigma: float = 1.0,
+              progress: Callable[[str], None] | None = None) -> FittedModel:
+    """The grasp GMM of a dataset in memory (``trained_on``: its files and sha256)."""
+    tick = progress or (lambda _s: None)
     t0 = time.perf_counter()
     X = ds.features()
     model = GraspModel(n_components, sigma=sigma, random_state=seed).fit(X)
@@ -86,16 +102,11 @@ def train_grasp(data: Path, out: Path, *, seed: int = 0, n_components: int | Non
                                "cv_mean_loglik": sel.cv_mean.tolist(),
                                "bic_choice": sel.n_components, "cv_best": sel.cv_best,
                                "cv_agrees": sel.cv_agrees}
-    data_sha = file_sha256(data / "arrays.npz")
-    info = {"trained_on": [{"file": str(data / "arrays.npz"), "sha256": data_sha}],
+    info = {"trained_on": trained_on,
             "object": ds.spec.to_dict(), "hand_urdf_sha256": hand_sha256(),
             "parameters": {"seed": seed, "n_components": n_components, "sigma": sigma},
             "metrics": {k: v for k, v in report.items() if k != "selection"}}
-    write_artifact(Path(out), kind=GRASP_KIND, version=GRASP_VERSION,
-                   arrays=model.to_arrays(), info=info,
-                   extra_files={"report.json": (json.dumps(report, indent=1) + "\n").encode()})
-    tick(f"wrote {out}")
-    return report
+    return FittedModel(GRASP_KIND, GRASP_VERSION, model.to_arrays(), info, report)
 
 
 def load_grasp_model(folder: Path) -> GraspModelFile:

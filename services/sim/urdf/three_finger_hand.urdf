@@ -22,7 +22,7 @@
     The finger's links lie outside (+x of) this joint line.
   * fingerI_distal: 0.065 along the proximal link, axis -y, coupled q_distal = q_flex / 3
     (the Barrett hand's fixed outer-link ratio; declared with <mimic>, which pybullet ignores,
-    so services.sim.hand_control enforces it in code).
+    so services.sim.robot_hand enforces it in code).
   * fingerI_tip: pad centre at x = +0.008, z = 0.040 in the distal frame; pad sphere radius
     0.008 m, lateral friction 1.2 (rubber on plastic). Only the pads stick out inwards (by
     2 mm), so contacts with an object are pad contacts.
