@@ -27,7 +27,8 @@ from tqdm import tqdm
 
 from recorder.align import align
 from recorder.alignment import Aligned
-from recorder.reading import RecordingArrays, read_recording
+from recorder.arrays import RecordingArrays
+from recorder.reading import read_recording
 from recorder.tap_search import CHANNELS
 from recorder.tap_search import tap_signals as aligner_tap_signals
 from services.sim.bottle.demonstration import TRAINING_SETUPS

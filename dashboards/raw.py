@@ -16,7 +16,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 if TYPE_CHECKING:
-    from recorder.reading import Events, Poses, RecordingArrays, Skeleton, Tactile, Wrench
+    from recorder.arrays import Events, Poses, RecordingArrays, Skeleton, Tactile, Wrench
 
 RECEIVE_TIME = "receive_time"
 TORQUE_Z = "/ft/torque_z"

@@ -23,11 +23,8 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from dashboards import aligned, raw
-from recorder.reading import (
-    RecordingArrays,
-    RecordingReadError,
-    read_recording,
-)
+from recorder.arrays import RecordingArrays
+from recorder.reading import RecordingReadError, read_recording
 
 if TYPE_CHECKING:
     from recorder.aligned_io import AlignedFile

@@ -16,8 +16,8 @@ from __future__ import annotations
 import numpy as np
 
 from recorder.alignment import Aligned, AlignParams
+from recorder.arrays import RecordingArrays
 from recorder.clocks import fit_clocks, skeleton_clock
-from recorder.reading import RecordingArrays
 from recorder.resample import gap_runs
 from recorder.segments import cycle_segments
 from recorder.streams import derived_signals, resample_streams

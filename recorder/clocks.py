@@ -13,7 +13,7 @@ import numpy as np
 
 from recorder import registration
 from recorder.alignment import AlignmentError, AlignParams, ChannelClock
-from recorder.reading import RecordingArrays
+from recorder.arrays import RecordingArrays
 from recorder.tap_search import PULSE_SPECS, SIGNAL_NAMES, ChannelTaps, TapSignal
 from recorder.taps import fit_pulse
 

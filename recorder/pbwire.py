@@ -5,7 +5,7 @@ and returns, per row, ``ok`` and the field values. A row is ok only when its byt
 completely as the one layout the decoder knows (every field present, in field order, as
 protobuf serialises it); the values then are exactly what protobuf would decode. Other rows
 (proto3 leaves out zero-valued fields, a field may repeat, a payload may be garbage) go to
-protobuf's ``FromString`` in :mod:`recorder.reading`. Reads stay inside the buffer: offsets
+protobuf's ``FromString`` in :mod:`recorder.decode`. Reads stay inside the buffer: offsets
 are clipped, and an offset past a row's end only happens for rows that then fail the check on
 where they end.
 

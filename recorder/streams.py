@@ -12,7 +12,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from recorder.alignment import AlignParams, ChannelClock
-from recorder.reading import RecordingArrays
+from recorder.arrays import RecordingArrays
 from recorder.resample import (
     cap_angle,
     grid_over,

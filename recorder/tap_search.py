@@ -13,7 +13,7 @@ from functools import cached_property
 import numpy as np
 
 from recorder.alignment import AlignmentError, AlignParams
-from recorder.reading import RecordingArrays
+from recorder.arrays import RecordingArrays
 from recorder.taps import Pulse, PulseSpec, find_triples, fit_pulse, pulse_candidates
 
 __all__ = [

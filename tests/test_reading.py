@@ -21,9 +21,10 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 import schemas
+from recorder.arrays import RecordingArrays
 from recorder.mcap_writer import MAGIC, McapWriter
 from recorder.raw import RawWriter, metadata_json
-from recorder.reading import RecordingArrays, RecordingReadError, read_recording
+from recorder.reading import RecordingReadError, read_recording
 from schemas import ForceTorque, FrameTransform, SessionEvent, SkeletonFrame, TactileFrame
 from services.sensors.messages import prepare
 from services.sim import devices

@@ -12,8 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
+from recorder.arrays import Poses, RecordingArrays, Skeleton, Tactile, Wrench
 from recorder.raw import metadata_json
-from recorder.reading import Poses, RecordingArrays, Skeleton, Tactile, Wrench
 from services.sim.bottle.body import JOINT_NAMES, PATCH_AREA_MM2, PATCH_NAMES
 from services.sim.bottle.demonstration import make_bottle_demonstration
 from services.sim.devices import (
