@@ -14,9 +14,9 @@ from mcap.reader import make_reader
 from services.controller.bottle import RunConfig, run_bottle
 from services.controller.bottle_run import RunRequest, run_request
 from services.sim.bottle.world import BottleWorld, WorldConfig
-from services.trainer.bottle import load_model
+from services.trainer.bottle import load_bottle_model
 from services.transport import TransportConfig, free_loopback_endpoint
-from tests.conftest import Procs, TrainedMosaic, pbdlab_cmd, run_cli
+from tests.conftest import Procs, TrainedMosaic, call_cli, last_line, pbdlab_cmd, run_cli
 
 
 def _request(t: TrainedMosaic, bottle: str, **kw: object) -> RunRequest:
@@ -55,7 +55,7 @@ def test_one_gmm_baseline_stops_on_the_glass_bottle_it_cannot_explain(
 
 
 def test_a_glued_cap_is_never_reported_open(trained_mosaic: TrainedMosaic) -> None:
-    model = load_model(trained_mosaic.model)
+    model = load_bottle_model(trained_mosaic.model)
     cfg = RunConfig(turn_rad=model.turn_rad, rate_by_s_rad_s=model.rate_by_s_rad_s,
                     grip_per_torque=model.grip_per_torque, min_cycles=1, max_cycles=2,
                     max_turn_s=2.0)
@@ -116,10 +116,9 @@ def test_a_damaged_model_folder_is_refused_naming_the_file(trained_mosaic: Train
         arrays["mosaic.m0.forward.means"] = arrays["mosaic.m0.forward.means"] + 0.1
         np.savez(model / "arrays.npz", **arrays)
         needle = "arrays.npz: sha256 differs"
-    res = run_cli("run", "bottle", "--model", str(model), "--bottle", "b1", timeout=120)
+    res = call_cli("run", "bottle", "--model", str(model), "--bottle", "b1")
     assert res.returncode == 2
-    last = res.stderr.strip().splitlines()[-1]
-    assert needle in last and "Traceback" not in res.stderr
+    assert needle in last_line(res.stderr) and "Traceback" not in res.stderr
 
 
 def test_pbdlab_record_records_a_run_like_any_sensor(trained_mosaic: TrainedMosaic,
