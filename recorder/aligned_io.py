@@ -14,7 +14,7 @@ Layout (``pbdlab-aligned`` profile): for rig ``R``,
 ``log_time`` = ``zero_unix_ns`` (the reference device's stamp at t = 0) + t; ``publish_time``
 the same. Every field of these messages has a fixed width (``sfixed64``, ``double``, packed
 doubles), so a whole stream is encoded with one numpy structured array instead of a protobuf
-message per tick (measured: per-message protobuf building was the larger part of writing).
+message per tick.
 """
 
 from __future__ import annotations
@@ -118,8 +118,7 @@ def write_aligned(path: str | os.PathLike[str], aligned: Aligned, *, rig: str = 
     stream = open_output(str(tmp))
     try:
         with stream:
-            # zstd's fast level: resampled doubles hardly compress, and level 1 cost 3× more
-            # time for a ratio within 1 % (measured on an hour of aligned data).
+            # zstd's fast level: resampled doubles hardly compress (docs/recorder.md).
             writer = McapWriter(stream, profile=PROFILE, library="pbdlab align", zstd_level=-1,
                                 chunk_size=1024 * 1024)
             count = _write(writer, aligned, rig, source_metadata or {})

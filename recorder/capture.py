@@ -225,7 +225,7 @@ class Capture:
             return
         key = str(sample.key_expr)
         assert self._writer is not None
-        # Comparing zenoh's Encoding objects costs half of turning one into text.
+        # Comparing zenoh's Encoding objects is cheaper than turning one into text.
         known = self._last_channel.get(key)
         if known is not None and sample.encoding == known[0]:
             ch = known[1]

@@ -76,13 +76,10 @@ def skeleton_clock(rec: RecordingArrays, sig: TapSignal, clocks: dict[str, Chann
                    ref: ChannelClock, params: AlignParams, where: str) -> ChannelClock:
     """The skeleton's clock: its taps found where its hand path puts them, then refined.
 
-    A 30 Hz skeleton sees a 2 cm tap dip through ~1 cm of joint noise, too weak to pick the
-    taps out alone. So (1) the hand's distance from its mean position, which a camera's pose
-    does not change, is cross-correlated with the mocap hand's for a coarse lag; (2) the dips
-    are fitted where that lag puts the reference's pulses, which gives the tap offset; (3)
-    with ``refine_skeleton`` the whole hand path is registered to the mocap hand by Gauss-Newton,
-    fitting the rigid camera→world transform (Kabsch) at each step. The rate is taken as the
-    reference's: over one trial its drift is below what this data can resolve.
+    A coarse lag from the hands' distance-from-mean signals (skeleton vs mocap), the arm dips
+    fitted where that lag puts the reference's pulses (the tap offset), then, with
+    ``refine_skeleton``, the hand path registered to the mocap hand
+    (:func:`recorder.registration.register`). docs/recorder.md says why.
     """
     assert rec.skeleton is not None
     sk, hand = rec.skeleton, rec.poses["hand"]

@@ -1,13 +1,12 @@
 """A front-to-back MCAP scanner that files every message into arrays without decoding it.
 
-Why not ``mcap.stream_reader.StreamReader``: it builds a record object per message from
-field-by-field reads (``DataStream.read``/``read8``), which was ~80 % of the ~7 µs a message
-that ``recorder.reading`` took on a 25 k-message recording (profiled). Here no Python runs per
-message: a chunk's message offsets come from the message index records the writers put after
-it, checked in one numpy pass to tile the chunk exactly (else the chunk is walked with one
-``struct.unpack_from`` per record); message headers are read with numpy for all messages at
-once; payloads are never copied one by one: decompressed chunks are joined into one buffer
-that every channel addresses by (offset, length).
+Written by hand because the reference ``StreamReader`` was most of a read (docs/recorder.md).
+No Python runs per message: a chunk's message offsets come from its message index records
+(checked to tile the chunk, else the chunk is walked record by record), message headers are
+read with numpy for all messages at once, and payloads stay in one joined buffer addressed by
+(offset, length). It is one algorithm, kept whole: a single pass whose state (the open chunk
+and its pending indexes, the run of top-level messages, channel registrations) every record
+type reads and changes.
 
 Layouts follow the MCAP spec (https://mcap.dev/spec). Schema, Channel, Metadata, Chunk
 ("zstd", "lz4", ""), Message (in and outside chunks) and Footer records are read; everything
@@ -64,7 +63,7 @@ class Opcode(IntEnum):
     METADATA = 0x0C
 
 
-# Plain ints for the hot loops: comparing against an IntEnum member costs ~100 ns.
+# Plain ints for the hot loops: comparing against an IntEnum member is slower.
 _MESSAGE, _SCHEMA, _CHANNEL = int(Opcode.MESSAGE), int(Opcode.SCHEMA), int(Opcode.CHANNEL)
 _MESSAGE_INDEX = int(Opcode.MESSAGE_INDEX)
 
@@ -197,7 +196,7 @@ class _Scanner:
 
     def run(self) -> McapScan:
         # Chunks decompress in a worker thread (zstd releases the GIL) while this one parses
-        # the chunks before them: decompression was a third of reading an hour of rig data.
+        # the chunks before them.
         with ThreadPoolExecutor(max_workers=1, thread_name_prefix="mcap-zstd") as pool:
             self._decompressed = self._decompress_ahead(pool)
             try:

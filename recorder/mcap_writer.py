@@ -1,9 +1,9 @@
 """An MCAP writer whose message path is a single struct.pack.
 
-Why not ``mcap.writer.Writer``: it builds a record object per message and costs ~4.5 µs a
-message here (bench/recorder_ingest.py), which caps the recorder near 65 k msg/s. Everything
-but the message record itself (schemas, channels, chunks, indexes, summary, footer) is still
-written with the reference library's record classes, so the layout is the library's.
+Not ``mcap.writer.Writer``, whose per-message cost caps the recorder (figures in
+docs/recorder.md). Everything but the message record itself (schemas, channels, chunks,
+indexes, summary, footer) is still written with the reference library's record classes, so
+the layout is the library's.
 
 Schema and channel records go in the data section outside chunks (allowed by the spec), so a
 file cut short is still readable front to back by any MCAP stream reader.

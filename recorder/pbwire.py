@@ -7,10 +7,7 @@ protobuf serialises it); the values then are exactly what protobuf would decode.
 (proto3 leaves out zero-valued fields, a field may repeat, a payload may be garbage) go to
 protobuf's ``FromString`` in :mod:`recorder.decode`. Reads stay inside the buffer: offsets
 are clipped, and an offset past a row's end only happens for rows that then fail the check on
-where they end.
-
-Why by hand: per-message ``FromString`` plus attribute access was ~1 µs a message, most of
-reading an hour of rig data once the MCAP scan was fast (measured with bench/read_speed.py).
+where they end. Written by hand for speed (figures in docs/recorder.md).
 """
 
 from __future__ import annotations

@@ -1,8 +1,8 @@
 """Raw MCAP writing: one channel per key, schemas embedded, malformed payloads quarantined.
 
 The writer never decodes a payload to write it: bytes go into the file as they arrived. It
-does parse each protobuf payload once (upb, ~0.5 µs) to decide whether it belongs on its
-channel or in quarantine, because a recording that silently holds garbage cannot be trusted.
+does parse each protobuf payload once to decide whether it belongs on its channel or in
+quarantine (docs/recorder.md says why).
 """
 
 from __future__ import annotations

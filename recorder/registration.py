@@ -34,11 +34,10 @@ def register(tk: np.ndarray, pk: np.ndarray, tm: np.ndarray, pm: np.ndarray,
               drift_prior_ppm: float) -> tuple[float, float, float] | None:
     """Time map ``tk → tk·(1 + rate) + shift`` that best matches the hand path ``pk`` to ``pm``.
 
-    Gauss-Newton on the residual after the best rigid camera→world fit (Kabsch) at each step.
-    The relative rate is weakly determined by one trial of noisy 30 Hz data, so it carries a
-    zero-mean Gaussian prior of ``drift_prior_ppm`` (σ; 0 fixes it): a MAP estimate, which
-    removes the bias a free-running clock puts on a shift fitted over the whole path.
-    Returns (shift s, rate, 1-σ of the shift s) or None when the path does not constrain them.
+    Gauss-Newton on the residual after the best rigid camera→world fit (Kabsch) at each step;
+    the rate has a zero-mean Gaussian prior of σ ``drift_prior_ppm`` (0 fixes it), so this is a
+    MAP estimate. ``tk``/``tm`` (n,)/(m,) s, ``pk``/``pm`` (n, 3)/(m, 3) m. Returns (shift s,
+    rate, 1-σ of the shift s) or None when the path does not constrain them.
     """
     vm = np.gradient(pm, tm, axis=0)
     x = np.zeros(2)  # shift s, rate (dimensionless)

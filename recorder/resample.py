@@ -83,13 +83,11 @@ def resample_rotation(t_src: np.ndarray, q: np.ndarray, grid: np.ndarray,
 
 
 def lowpass(x: np.ndarray, valid: np.ndarray, cutoff_hz: float, order: int) -> np.ndarray:
-    """Zero-phase Butterworth low-pass along axis 0; invalid or NaN samples stay NaN.
+    """Zero-phase Butterworth low-pass along axis 0 of ``x`` (n, ...) sampled at 100 Hz;
+    invalid or NaN samples stay NaN.
 
-    Each column's holes are bridged linearly for the filter only, then put back as NaN: one
-    ``sosfiltfilt`` call over the whole array instead of one per run between gaps (measured
-    6× faster on an hour with mocap dropouts). Samples next to a hole see the bridge through
-    the filter's few-sample impulse response, as they would see sosfiltfilt's own edge padding
-    if each run were filtered alone; no value inside a hole is ever output.
+    Each column's holes are bridged linearly for the filter only, then put back as NaN; no
+    value inside a hole is ever output. Too short an ``x`` comes back unfiltered.
     """
     sos = butter(order, cutoff_hz, fs=RATE_HZ, output="sos")
     n = len(x)

@@ -17,12 +17,10 @@ def contact_intervals(t_s: np.ndarray, grip_n: np.ndarray, params: AlignParams,
     """Intervals in [lo_s, hi_s] where grip force holds, merged and pruned.
 
     Hysteresis: a contact needs the force to reach ``grip_on_n``; it runs from the first
-    sample at or above ``grip_off_n`` before that to the first sample below it after.
-
-    Thresholds count from the idle level (the 10th percentile in the window, the hand being
-    off the cap between cycles): a glove's noise clipped at zero reads as a small positive
-    force on every patch, and summed over the sixteen patches of a four-finger grasp it
-    sits above an absolute off threshold.
+    sample at or above ``grip_off_n`` before that to the first sample below it after. Both
+    thresholds (N) count from the idle level, the 10th percentile of ``grip_n`` in the window.
+    Returns (start_s, end_s) pairs; contacts closer than ``merge_s`` merge, and those shorter
+    than ``min_cycle_s`` are dropped.
     """
     inside = (t_s >= lo_s) & (t_s <= hi_s) & np.isfinite(grip_n)
     idle = float(np.percentile(grip_n[inside], 10)) if inside.any() else 0.0

@@ -1,11 +1,8 @@
 """Synchronisation taps in one channel: pulse candidates, plausible triples, sub-sample times.
 
-Thesis §4.3.1: the demonstrator taps the cap three times; each tap is a short pulse in every
-channel (push-down force, the hand's dip, fingertip pressure, the arm's movement). Pulses are
-found on a uniform grid after a morphological top-hat (which removes anything wider than a
-tap, such as the slow push and grip of a turning cycle), and then timed on the raw, irregular
-samples by fitting a raised-cosine pulse on a linear baseline, so a pulse time is resolved well
-below one sample period even at 30 Hz.
+Thesis §4.3.1: each of the three taps is a short pulse in every channel. Candidates come from a
+morphological top-hat on a uniform grid; each is timed on the raw samples by a raised-cosine
+pulse on a linear baseline (docs/recorder.md tells why).
 
 Arrays in, arrays out: times are seconds on the channel's own clock.
 """
@@ -71,8 +68,7 @@ def pulse_candidates(
     dt = float(np.median(np.diff(t_s)))
     grid = np.arange(t_s[0], t_s[-1], dt)
     xg = np.interp(grid, t_s, x)
-    # Matched smoothing by the narrowest tap shape lifts pulses out of white noise (a 30 Hz
-    # skeleton sees a 2 cm dip through 8 mm of noise).
+    # Matched smoothing by the narrowest tap shape lifts pulses out of white noise.
     n_k = max(1, int(round(spec.width_s[0] / dt)))
     kernel = raised_cosine(np.arange(-n_k, n_k + 1) * dt, 0.0, spec.width_s[0], 1.0)
     kernel = kernel / kernel.sum() if kernel.sum() > 0 else np.ones(1)
@@ -159,8 +155,8 @@ def fit_pulse(
     w0 = 0.5 * (w_lo + w_hi)
     p0 = np.array([ts[np.argmax(xs)], w0, amp0, base0, 0.0])
     scale = [0.1 * w0, 0.25 * w0, amp0, amp0, amp0 / w0]
-    # Unbounded Levenberg-Marquardt (MINPACK) is ~10x faster here than the bounded
-    # trust-region solver; implausible results are rejected below instead.
+    # Unbounded Levenberg-Marquardt (MINPACK), faster than the bounded trust-region solver;
+    # implausible results are rejected below instead.
     try:
         fit = least_squares(residual, p0, jac=jacobian, method="lm", x_scale=scale)
     except ValueError:
