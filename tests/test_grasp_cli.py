@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from services.sim.grasp.catalogue import compound_path
-from tests.conftest import run_cli
+from tests.conftest import call_cli, last_line, run_cli
 
 
 @dataclass(frozen=True)
@@ -24,16 +24,19 @@ class Models:
 
 @pytest.fixture(scope="module")
 def models(tmp_path_factory: pytest.TempPathFactory) -> Models:
+    """``sim grasps`` and ``train grasp``: the cylinder's as a user runs them (their own
+    processes), the sphere's in this process. The plans below check structure, not Table
+    3.1's rates, so the datasets are small (~60 and ~50 grasps for 4 Gaussians)."""
     root = tmp_path_factory.mktemp("grasp")
     prims = root / "primitives"
-    for name, n in (("cylinder1", "2500"), ("sphere", "400")):
+    for name, n, cli in (("cylinder1", "1200", run_cli), ("sphere", "200", call_cli)):
         data = root / f"{name}.data"
-        res = run_cli("sim", "grasps", "--object", name, "--out", str(data), "--n", n,
-                      "--seed", "3", timeout=300)
+        res = cli("sim", "grasps", "--object", name, "--out", str(data), "--n", n,
+                  "--seed", "3")
         assert res.returncode == 0, res.stderr
         assert "feasible grasps/s" in res.stdout
-        res = run_cli("train", "grasp", "--data", str(data), "--out", str(prims / name),
-                      "--components", "4", timeout=300)
+        res = cli("train", "grasp", "--data", str(data), "--out", str(prims / name),
+                  "--components", "4")
         assert res.returncode == 0, res.stderr
     doc = json.loads(compound_path("novel_object").read_text())
     ball = next(p for p in doc["primitives"] if p["name"] == "sphere1")
@@ -44,10 +47,10 @@ def models(tmp_path_factory: pytest.TempPathFactory) -> Models:
 
 
 def _plan(*args: str) -> tuple[int, dict | str]:
-    res = run_cli("plan", "grasp", *args, timeout=120)
+    res = call_cli("plan", "grasp", *args)
     if res.returncode == 0:
         return 0, json.loads(res.stdout)
-    return res.returncode, res.stderr.strip().splitlines()[-1]
+    return res.returncode, last_line(res.stderr)
 
 
 def test_plan_prints_the_grasp_as_json(models: Models) -> None:
@@ -110,8 +113,8 @@ def test_an_object_file_with_a_negative_size_is_refused(models: Models, tmp_path
 
 
 def test_training_on_a_folder_that_is_not_a_dataset_is_refused(tmp_path: Path) -> None:
-    res = run_cli("train", "grasp", "--data", str(tmp_path), "--out", str(tmp_path / "m"))
-    assert res.returncode == 2 and "not a grasp dataset" in res.stderr.strip().splitlines()[-1]
+    res = call_cli("train", "grasp", "--data", str(tmp_path), "--out", str(tmp_path / "m"))
+    assert res.returncode == 2 and "not a grasp dataset" in last_line(res.stderr)
 
 
 def test_bench_plans_and_executes_and_prints_the_table_3_1_row(models: Models) -> None:
@@ -129,9 +132,9 @@ def test_bench_plans_and_executes_and_prints_the_table_3_1_row(models: Models) -
     assert row["sigma"] == 1.0 and row["approach_m"] == 0.0
     assert row["force_closure_rate_as_planned"] == row["force_closure_rate"]
     assert row["backed_off_rate"] == 0.0
-    text = run_cli("bench", "grasp", "--model", str(models.cylinder), "--queries", "10",
-                   "--no-lift", "--sigma", "0.25", "--approach-cm", "3", timeout=300)
+    text = call_cli("bench", "grasp", "--model", str(models.cylinder), "--queries", "10",
+                    "--no-lift", "--sigma", "0.25", "--approach-cm", "3")
     assert text.returncode == 0 and "Force-closure grasp found" in text.stdout
     assert "cut-off 0.25 σ" in text.stdout and "guarded approach of 3 cm" in text.stdout
-    bad = run_cli("bench", "grasp", "--model", str(models.cylinder), "--sigma", "0")
-    assert bad.returncode == 2 and "--sigma must be > 0" in bad.stderr
+    bad = call_cli("bench", "grasp", "--model", str(models.cylinder), "--sigma", "0")
+    assert bad.returncode == 2 and "--sigma: 0 is outside (0, 10]" in bad.stderr
