@@ -18,7 +18,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from dashboards.rrd import StreamLogger
+from dashboards.rrd import AXIS_LENGTH_M, StreamLogger, cap_marker, hand_marker, send_properties
 
 if TYPE_CHECKING:
     from recorder.aligned_io import AlignedFile
@@ -40,13 +40,9 @@ SIGNALS = (
     (GRIP_FORCE, "grip_force_n", "grip force (N)"),
 )
 
-AXIS_LENGTH_M = 0.03
-CAP_HALF_SIZE_M = (0.016, 0.016, 0.008)
-HAND_RADIUS_M = 0.012
 PATH_RADIUS_M = 0.002
 
 _NEUTRAL_RGB = (150, 150, 150)
-_CAP_RGB = (200, 60, 60)
 _HAND_RGB = (230, 230, 230)
 # Tableau 10: distinct on the viewer's dark background; cycle k gets colour k-1 (mod 10).
 TABLEAU10 = (
@@ -93,9 +89,7 @@ def log_aligned(rec: rr.RecordingStream, data: AlignedFile, *, strict: bool | No
     out = _Logger(rec, strict)
     session = data.metadata.get("session", {})
     rec.send_recording_name(f"{session.get('session_id') or data.path.stem} (aligned)")
-    for name, values in sorted(data.metadata.items()):
-        if values:
-            rec.send_property(name, rr.AnyValues(**values))  # type: ignore[arg-type]
+    send_properties(rec, data.metadata)
     t_ns = _ns(data.t_s)
     for root, field, name in SIGNALS:
         _log_signal(out, root, t_ns, data.object[field], name, data.segments)
@@ -170,9 +164,8 @@ def _log_scene(out: _Logger, data: AlignedFile, t_ns: np.ndarray) -> None:
                 strips, radii=PATH_RADIUS_M, colors=[cycle_color(seg["cycle"])],
                 labels=[seg["label"]] * len(strips), show_labels=False))
     bodies: dict[str, rr.AsComponents] = {
-        "cap": rr.Boxes3D(half_sizes=[CAP_HALF_SIZE_M], colors=[_CAP_RGB], labels=["cap"]),
-        "hand": rr.Points3D([[0.0, 0.0, 0.0]], radii=HAND_RADIUS_M, colors=[_HAND_RGB],
-                            labels=["hand"]),
+        "cap": cap_marker(),
+        "hand": hand_marker("hand", _HAND_RGB),
     }
     for body, marker in bodies.items():
         if body not in data.series:

@@ -15,6 +15,8 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from dashboards.rrd import AXIS_LENGTH_M, StreamLogger, cap_marker, hand_marker, send_properties
+
 if TYPE_CHECKING:
     from recorder.arrays import Events, Poses, RecordingArrays, Skeleton, Tactile, Wrench
 
@@ -25,12 +27,8 @@ TACTILE_SUM = "/tactile/sum"
 TACTILE_PATCHES = "/tactile/pressure_kpa"
 SKELETON = "/kinect/skeleton"
 
-AXIS_LENGTH_M = 0.03
-CAP_HALF_SIZE_M = (0.016, 0.016, 0.008)
-HAND_RADIUS_M = 0.012
 JOINT_RADIUS_M = 0.02
 
-_CAP_RGB = (200, 60, 60)
 _TRACKED_RGB = (80, 200, 120)
 _INFERRED_RGB = (230, 170, 60)
 
@@ -66,13 +64,11 @@ def log_recording(
 
     ``strict`` as in Rerun: True raises on data it cannot log; None or False warns and goes on.
     """
-    out = _Logger(rec, data.start_ns, strict)
+    out = _Logger(rec, strict, data.start_ns)
     session = data.metadata.get("session", {})
     rec.send_recording_name(session.get("session_id") or data.path.stem)
     rec.send_recording_start_time_nanos(data.start_ns)
-    for name, values in sorted(data.metadata.items()):
-        if values:
-            rec.send_property(name, rr.AnyValues(**values))  # type: ignore[arg-type]
+    send_properties(rec, data.metadata)
     if data.wrench is not None:
         _log_wrench(out, data.wrench)
     if data.tactile is not None:
@@ -87,15 +83,10 @@ def log_recording(
 
 
 @dataclass(frozen=True)
-class _Logger:
-    """One recording stream, its timeline zero (unix ns) and its strictness."""
+class _Logger(StreamLogger):
+    """A stream logger that also sends columns on receive time since ``start_ns`` (unix ns)."""
 
-    rec: rr.RecordingStream
     start_ns: int
-    strict: bool | None
-
-    def static(self, path: str, *archetypes: rr.AsComponents) -> None:
-        self.rec.log(path, *archetypes, static=True, strict=self.strict)
 
     def columns(self, path: str, receive_ns: np.ndarray, columns: rr.ComponentColumnList) -> None:
         since_start = (receive_ns - self.start_ns).astype("timedelta64[ns]")
@@ -127,10 +118,7 @@ def _log_tactile(out: _Logger, t: Tactile) -> None:
 def _log_poses(out: _Logger, body: str, p: Poses) -> None:
     path = f"/mocap/{body}"
     marker: rr.Boxes3D | rr.Points3D
-    if body == "cap":
-        marker = rr.Boxes3D(half_sizes=[CAP_HALF_SIZE_M], colors=[_CAP_RGB], labels=[body])
-    else:
-        marker = rr.Points3D([[0.0, 0.0, 0.0]], radii=HAND_RADIUS_M, labels=[body])
+    marker = cap_marker(body) if body == "cap" else hand_marker(body)
     out.static(path, marker, rr.TransformAxes3D(AXIS_LENGTH_M))
     columns = rr.Transform3D.columns(translation=p.translation_m, quaternion=p.rotation_xyzw)
     out.columns(path, p.receive_ns, columns)

@@ -1,4 +1,5 @@
-"""What every pbdlab Rerun layout shares: a strict-or-warn logger and saving to ``.rrd``."""
+"""What every pbdlab Rerun layout shares: a strict-or-warn logger, recording properties, the
+cap and hand markers of the bottle-cap scenes, and saving to ``.rrd``."""
 
 from __future__ import annotations
 
@@ -9,7 +10,19 @@ from typing import Any
 import rerun as rr
 import rerun.blueprint as rrb
 
-__all__ = ["StreamLogger", "write_rrd"]
+__all__ = [
+    "AXIS_LENGTH_M",
+    "StreamLogger",
+    "cap_marker",
+    "hand_marker",
+    "send_properties",
+    "write_rrd",
+]
+
+AXIS_LENGTH_M = 0.03  # a body's axes in the bottle-cap scenes; the world's are 3× as long
+CAP_HALF_SIZE_M = (0.016, 0.016, 0.008)
+HAND_RADIUS_M = 0.012
+CAP_RGB = (200, 60, 60)
 
 
 @dataclass(frozen=True)
@@ -21,6 +34,24 @@ class StreamLogger:
 
     def static(self, path: str, *archetypes: rr.AsComponents) -> None:
         self.rec.log(path, *archetypes, static=True, strict=self.strict)
+
+
+def send_properties(rec: rr.RecordingStream, metadata: dict[str, dict[str, str]]) -> None:
+    """Each non-empty MCAP metadata record as a recording property of that name."""
+    for name, values in sorted(metadata.items()):
+        if values:
+            rec.send_property(name, rr.AnyValues(**values))  # type: ignore[arg-type]
+
+
+def cap_marker(label: str = "cap") -> rr.Boxes3D:
+    """The cap as a box in its own frame (half sizes in m)."""
+    return rr.Boxes3D(half_sizes=[CAP_HALF_SIZE_M], colors=[CAP_RGB], labels=[label])
+
+
+def hand_marker(label: str, rgb: tuple[int, int, int] | None = None) -> rr.Points3D:
+    """A mocap body other than the cap as a point at its frame's origin (radius in m)."""
+    return rr.Points3D([[0.0, 0.0, 0.0]], radii=HAND_RADIUS_M,
+                       colors=None if rgb is None else [rgb], labels=[label])
 
 
 def write_rrd(path: str, application_id: str, title: str, blueprint: rrb.Blueprint,

@@ -15,7 +15,7 @@ from recorder import registration
 from recorder.alignment import AlignmentError, AlignParams, ChannelClock
 from recorder.arrays import RecordingArrays
 from recorder.tap_search import PULSE_SPECS, SIGNAL_NAMES, ChannelTaps, TapSignal
-from recorder.taps import fit_pulse
+from recorder.taps import fit_pulse, pulse_sigmas, pulse_times
 
 __all__ = ["fit_clocks", "skeleton_clock"]
 
@@ -28,16 +28,15 @@ def fit_clocks(signals: dict[str, TapSignal], taps: dict[str, ChannelTaps], ref:
     pulse times. The reference's own clock has its zero at its last start pulse.
     """
     ref_sig = signals[ref]
-    ref_t = np.array([p.time_s for p in taps[ref].all()])
+    ref_t = pulse_times(taps[ref].all())
     ref_zero = ref_t[2]
-    ref_zero_ns = ref_sig.origin_ns + int(round(ref_zero * 1e9))
-    ref_sigma = np.array([p.sigma_s for p in taps[ref].all()])
+    ref_zero_ns = ref_sig.stamp_ns_at(ref_zero)
+    ref_sigma = pulse_sigmas(taps[ref].all())
     out = {}
     for name in taps:
         sig = signals[name]
         pulses = taps[name].all()
-        own = np.array([p.time_s for p in pulses])
-        sigma = np.array([p.sigma_s for p in pulses])
+        own, sigma = pulse_times(pulses), pulse_sigmas(pulses)
         common = ref_t[: len(own)] - ref_zero  # reference pulses on the common clock
         # Both channels' pulse timing errors enter each pair; weights are 1/σ².
         ref_var = 0.0 if name == ref else ref_sigma[: len(own)] ** 2
@@ -51,7 +50,7 @@ def fit_clocks(signals: dict[str, TapSignal], taps: dict[str, ChannelTaps], ref:
         a_sigma = float(np.sqrt(np.linalg.inv(normal)[0, 0]))
         if name == ref:
             a_sigma = float(sigma[2])  # the zero is its last start pulse
-        zero_ns = sig.origin_ns + int(round(a * 1e9))
+        zero_ns = sig.stamp_ns_at(a)
         resid = own - (a + rate * common)
         dof = max(len(own) - (1 if rate == 1.0 else 2), 1)
         out[name] = ChannelClock(
@@ -107,8 +106,7 @@ def skeleton_clock(rec: RecordingArrays, sig: TapSignal, clocks: dict[str, Chann
         raise AlignmentError(
             f"{where}: channel kinect: no tap dips where the hand path puts them "
             f"(near {', '.join(f'{zero + t:.3f}' for t in ref.pulses_s[:3])} s, device clock)")
-    own = np.array([p.time_s for p in pulses])
-    sigma = np.array([p.sigma_s for p in pulses])
+    own, sigma = pulse_times(pulses), pulse_sigmas(pulses)
     w = 1.0 / np.maximum(sigma, 1e-6) ** 2
     tap_zero = float(np.average(own - np.array(common), weights=w))
     resid = own - np.array(common) - tap_zero
@@ -121,7 +119,7 @@ def skeleton_clock(rec: RecordingArrays, sig: TapSignal, clocks: dict[str, Chann
             shift, gain, sigma_s = fit  # common t = (device t − tap_zero)·(1 + gain) + shift
             zero_s, rate, method = tap_zero - shift / (1.0 + gain), 1.0 / (1.0 + gain), \
                 "taps+trajectory"
-    zero_ns = sig.origin_ns + int(round(zero_s * 1e9))
+    zero_ns = sig.stamp_ns_at(zero_s)
     return ChannelClock(
         channel="kinect", signal=SIGNAL_NAMES["kinect"], zero_ns=zero_ns, rate=rate,
         offset_s=(zero_ns - ref.zero_ns) * 1e-9,
@@ -130,7 +128,7 @@ def skeleton_clock(rec: RecordingArrays, sig: TapSignal, clocks: dict[str, Chann
         pulses_s=tuple(float(x) for x in (own - zero_s) / rate),
         pulse_sigma_s=tuple(float(x) for x in sigma),
         residual_s=float(np.sqrt(np.sum(resid**2) / max(len(own) - 1, 1))), method=method,
-        tap_offset_s=(sig.origin_ns + int(round(tap_zero * 1e9)) - ref.zero_ns) * 1e-9,
+        tap_offset_s=(sig.stamp_ns_at(tap_zero) - ref.zero_ns) * 1e-9,
         offset_sigma_s=float(np.hypot(sigma_s, clocks["mocap"].offset_sigma_s)),
     )
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import json
 import logging
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
@@ -93,10 +93,18 @@ def _side_by_side(u8: np.ndarray, off: np.ndarray, ln: np.ndarray
     return buf, start, start + ln
 
 
+def _fast_then_protobuf(
+    p: Payloads, fast: Callable[..., tuple[np.ndarray, ...]], cls: type[M]
+) -> tuple[tuple[np.ndarray, ...], list[M], np.ndarray]:
+    """``fast``'s columns over every block (``ok`` first), and the rows it could not decode
+    parsed by protobuf: (columns, messages, the rows among those that parsed)."""
+    columns = pbwire.joined([fast(*block) for block in p.blocks()])
+    msgs, rows = p.parse(cls, np.flatnonzero(~columns[0]))
+    return columns, msgs, rows
+
+
 def _wrench(topic: str, receive_ns: np.ndarray, p: Payloads) -> tuple[Wrench, int]:
-    parts = [pbwire.wrench_fast(*block) for block in p.blocks()]
-    ok, stamp, seq, values = pbwire.joined(parts)
-    msgs, rows = p.parse(ForceTorque, np.flatnonzero(~ok))
+    (ok, stamp, seq, values), msgs, rows = _fast_then_protobuf(p, pbwire.wrench_fast, ForceTorque)
     if len(rows):
         n = len(msgs)
         stamp[rows] = np.fromiter((m.stamp_ns for m in msgs), np.int64, n)
@@ -111,9 +119,8 @@ def _wrench(topic: str, receive_ns: np.ndarray, p: Payloads) -> tuple[Wrench, in
 
 
 def _poses(topic: str, receive_ns: np.ndarray, p: Payloads) -> tuple[Poses, int]:
-    parts = [pbwire.poses_fast(*block) for block in p.blocks()]
-    ok, stamp, translation, rotation = pbwire.joined(parts)
-    msgs, rows = p.parse(FrameTransform, np.flatnonzero(~ok))
+    (ok, stamp, translation, rotation), msgs, rows = _fast_then_protobuf(
+        p, pbwire.poses_fast, FrameTransform)
     if len(rows):
         n = len(msgs)
         stamp[rows] = np.fromiter(
@@ -144,11 +151,10 @@ def _tactile(
 ) -> tuple[Tactile, int]:
     names = tuple(str(x) for x in _json_list(meta.get("patch_names")))
     areas = _json_list(meta.get("patch_area_mm2"))
-    parts = [pbwire.tactile_fast(*block) for block in p.blocks()]
-    ok, stamp, seq, lengths, at = pbwire.joined(parts)
+    (ok, stamp, seq, lengths, at), msgs, rows = _fast_then_protobuf(
+        p, pbwire.tactile_fast, TactileFrame)
     at += p.off
     fast_ok = ok.copy()
-    msgs, rows = p.parse(TactileFrame, np.flatnonzero(~ok))
     n = len(msgs)
     stamp[rows] = np.fromiter((m.stamp_ns for m in msgs), np.int64, n)
     seq[rows] = np.fromiter((m.seq for m in msgs), np.uint64, n)

@@ -14,7 +14,15 @@ import numpy as np
 
 from recorder.alignment import AlignmentError, AlignParams
 from recorder.arrays import RecordingArrays
-from recorder.taps import Pulse, PulseSpec, find_triples, fit_pulse, pulse_candidates
+from recorder.taps import (
+    Pulse,
+    PulseSpec,
+    find_triples,
+    fit_pulse,
+    pulse_candidates,
+    pulse_sigmas,
+    pulse_times,
+)
 
 __all__ = [
     "CHANNELS",
@@ -61,6 +69,10 @@ class TapSignal:
     def t_s(self) -> np.ndarray:
         """Device clock since the first sample, s."""
         return (self.stamp_ns - self.origin_ns).astype(np.float64) * 1e-9
+
+    def stamp_ns_at(self, t_s: float) -> int:
+        """The device stamp (ns) at ``t_s`` s on :attr:`t_s`'s clock, rounded to the ns."""
+        return self.origin_ns + int(round(t_s * 1e9))
 
 
 def tap_signals(rec: RecordingArrays) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -221,7 +233,7 @@ def find_taps(
             f"of {SIGNAL_NAMES[name]}; found {_describe(cands[name][0])}")
     # The reference is the channel whose first triple is timed most precisely.
     ref = min(own, key=lambda n: float(np.mean([p.sigma_s for p in own[n]])))
-    ref_times = np.array([p.time_s for p in own[ref]])
+    ref_times = pulse_times(own[ref])
     out: dict[str, ChannelTaps] = {}
     for name, sig in signals.items():
         if name == ref:
@@ -246,8 +258,7 @@ def _match(sig: TapSignal, cands: tuple[np.ndarray, np.ndarray], ref_times: np.n
         pulses = _fit_triple(sig, approx, where)
         if pulses is None:
             continue
-        times = np.array([p.time_s for p in pulses])
-        sigma = np.array([p.sigma_s for p in pulses])
+        times, sigma = pulse_times(pulses), pulse_sigmas(pulses)
         if _pattern_ok(times, ref_times, 0.005 + 4.0 * float(sigma.max())):
             return pulses
     ref_gaps = ", ".join(f"{g:.3f}" for g in np.diff(ref_times))
@@ -270,7 +281,7 @@ def _find_end_taps(signals: dict[str, TapSignal], params: AlignParams,
     ref_end = _fit_triple(signals[ref], triples[-1], where) if triples else None
     if ref_end is None:
         return
-    ref_times = np.array([p.time_s for p in ref_end])
+    ref_times = pulse_times(ref_end)
     taps[ref] = ChannelTaps(taps[ref].start, ref_end)
     for name in signals:
         cands = window(name) if name != ref else None

@@ -16,7 +16,16 @@ from scipy.ndimage import white_tophat
 from scipy.optimize import least_squares
 from scipy.signal import find_peaks
 
-__all__ = ["Pulse", "PulseSpec", "fit_pulse", "find_triples", "pulse_candidates", "raised_cosine"]
+__all__ = [
+    "Pulse",
+    "PulseSpec",
+    "find_triples",
+    "fit_pulse",
+    "pulse_candidates",
+    "pulse_sigmas",
+    "pulse_times",
+    "raised_cosine",
+]
 
 MIN_SAMPLES_IN_PULSE = 3
 
@@ -46,6 +55,16 @@ class Pulse:
     width_s: float
     amplitude: float
     residual: float
+
+
+def pulse_times(pulses: list[Pulse]) -> np.ndarray:
+    """(n,) the pulses' centres, s."""
+    return np.array([p.time_s for p in pulses])
+
+
+def pulse_sigmas(pulses: list[Pulse]) -> np.ndarray:
+    """(n,) the 1-σ of the pulses' centres, s."""
+    return np.array([p.sigma_s for p in pulses])
 
 
 def raised_cosine(t: np.ndarray, centre: float, width: float, amp: float) -> np.ndarray:
