@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import subprocess
 from dataclasses import replace
 from pathlib import Path
 
@@ -19,7 +18,7 @@ from recorder.taps import PulseSpec, fit_pulse, raised_cosine
 from services.sim.bottle.demonstration import make_bottle_demonstration as make_demonstration
 from services.sim.devices import DEVICE_SPECS, DeviceClock, device_clock
 from services.sim.recording import simulated_recording
-from tests.conftest import pbdlab_cmd
+from tests.conftest import CliResult, call_cli, record_trials
 from tests.test_view import run_rerun
 
 SETUP, TRIAL, SEED = "b3c2", 2, 4
@@ -251,17 +250,19 @@ def test_bad_parameters_are_refused() -> None:
 # --- files and the command line -------------------------------------------------------------
 
 
-def run(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(pbdlab_cmd(*args), capture_output=True, text=True, timeout=timeout)
+def run(*args: str) -> CliResult:
+    """``pbdlab ARGS`` in this process (one worker: no fork of a process holding zenoh)."""
+    if args and args[0] == "align":
+        args = (*args, "--jobs", "1")
+    return call_cli(*args)
 
 
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory) -> Path:
-    """One trial recorded for real: rig and recorder processes over Zenoh on loopback."""
+    """One trial recorded for real: the rig's devices and the recorder over zenoh on
+    loopback."""
     out = tmp_path_factory.mktemp("dataset")
-    res = run("collect", "bottle", "--out", str(out), "--setups", "b1c3", "--trials", "1",
-              "--seed", "3", "--speed", "max")
-    assert res.returncode == 0, res.stderr
+    record_trials(out, ["b1c3"], [1], seed=3)
     return out
 
 
@@ -328,24 +329,122 @@ def test_a_bad_file_in_a_dataset_is_listed_and_the_rest_aligned(recorded: Path,
     assert len(index["failed"]) == 1 and "not an MCAP file" in index["failed"][0]["error"]
 
 
+MARGIN_S = 1.0  # a pulse is fitted on the samples around it: at most 0.3 s wide
+
+
+def _holds_end_taps(rec, truth: dict[str, str]) -> dict[str, bool | None]:
+    """Per channel: whether its streams (in ``rec``) run past its end taps on its own clock
+    (True), stop before them (False), or stop among them (None)."""
+    devices = json.loads(truth["devices"])
+    ends = json.loads(truth["end_tap_times_s"])
+    anchor = int(truth["anchor_unix_ns"])
+    streams = {"ft": [rec.wrench], "mocap": list(rec.poses.values()), "tactile": [rec.tactile],
+               "kinect": [rec.skeleton]}
+    out: dict[str, bool | None] = {}
+    for name, ss in streams.items():
+        d = devices[name]
+        first, last = (d["offset_s"] + t * (1 + d["drift_ppm"] * 1e-6) for t in (ends[0], ends[-1]))
+        held = [(s.stamp_ns[-1] - anchor) * 1e-9 if s is not None and len(s.stamp_ns) else
+                -np.inf for s in ss]
+        out[name] = (True if min(held) > last + MARGIN_S else
+                     False if max(held) < first - MARGIN_S else None)
+    return out
+
+
+def _in_stream_order(src: Path, dst: Path) -> None:
+    """``src`` rewritten with every stream's messages interleaved by their progress through
+    the stream, not by arrival: the recorder files streams as the devices' processes publish
+    them, so where a byte cut falls in each stream would depend on that order."""
+    from mcap.reader import make_reader
+    from mcap.writer import CompressionType, Writer
+
+    with src.open("rb") as f:
+        reader = make_reader(f)
+        header = reader.get_header()
+        metadata = [(m.name, dict(m.metadata)) for m in reader.iter_metadata()]
+        f.seek(0)
+        items = list(make_reader(f).iter_messages(log_time_order=False))
+    counts: dict[int, int] = {}
+    for _, ch, _ in items:
+        counts[ch.id] = counts.get(ch.id, 0) + 1
+    seen: dict[int, int] = {}
+    keyed = []
+    for schema, ch, msg in items:
+        k = seen.get(ch.id, 0)
+        seen[ch.id] = k + 1
+        keyed.append((k / counts[ch.id], ch.topic, k, schema, ch, msg))
+    keyed.sort(key=lambda x: x[:3])
+    with dst.open("wb") as f:
+        w = Writer(f, compression=CompressionType.ZSTD, chunk_size=64 * 1024)
+        w.start(profile=header.profile, library=header.library)
+        for name, data in metadata:  # the session's records lead, as the recorder writes them
+            if name != "recording_stats":
+                w.add_metadata(name, data)
+        schemas: dict[int, int] = {}
+        channels: dict[int, int] = {}
+        for _, _, _, schema, ch, msg in keyed:
+            if ch.id not in channels:
+                if schema is not None and schema.id not in schemas:
+                    schemas[schema.id] = w.register_schema(schema.name, schema.encoding,
+                                                           schema.data)
+                channels[ch.id] = w.register_channel(
+                    ch.topic, ch.message_encoding,
+                    schemas[schema.id] if schema is not None else 0, dict(ch.metadata))
+            w.add_message(channels[ch.id], msg.log_time, msg.data, msg.publish_time,
+                          msg.sequence)
+        for name, data in metadata:
+            if name == "recording_stats":
+                w.add_metadata(name, data)
+        w.finish()
+
+
 def test_truncated_raw_file_is_aligned_from_what_it_holds(recorded: Path, tmp_path: Path) -> None:
-    data = (recorded / "b1c3_t1.raw.mcap").read_bytes()
+    raw = tmp_path / "ordered.raw.mcap"
+    _in_stream_order(recorded / "b1c3_t1.raw.mcap", raw)
+    data = raw.read_bytes()
+    whole = read_recording(raw)
+    truth = whole.metadata["sim_ground_truth"]
+    ref = align(whole).reference  # chosen on the start taps, which every cut below keeps
+    # Where a byte cut falls in each stream depends on the order the recorder filed them
+    # (the devices publish at full speed, each on its own): take the first cut that leaves
+    # every stream clearly before or after its end taps, preferring one that takes the
+    # reference's, and work out from what the cut file holds what the aligner must find.
     cut = tmp_path / "cut.raw.mcap"
-    cut.write_bytes(data[: int(len(data) * 0.6)])
+    clean: list[tuple[float, dict[str, bool | None]]] = []
+    for fraction in (0.6, 0.5, 0.7, 0.4, 0.8, 0.3, 0.9):
+        cut.write_bytes(data[: int(len(data) * fraction)])
+        holds = _holds_end_taps(read_recording(cut), truth)
+        if None not in holds.values():
+            clean.append((fraction, holds))
+            if not holds[ref]:
+                break
+    assert clean, "every cut falls among some stream's end taps"
+    fraction, holds = next(((f, h) for f, h in clean if not h[ref]), clean[0])
+    cut.write_bytes(data[: int(len(data) * fraction)])
     out = tmp_path / "cut.aligned.mcap"
     res = run("align", str(cut), "--out", str(out), "--report", str(tmp_path / "r.json"))
     assert res.returncode == 0, res.stderr
     report = json.loads((tmp_path / "r.json").read_text())
     assert report["truncated_source"] is True
+    assert report["reference"] == ref
     assert 0 < len(report["segments"]) <= 6
-    ref = report["channels"][report["reference"]]
-    assert len(ref["pulse_times_s"]) == 3  # the cut took the reference's end taps
-    for c in report["channels"].values():
-        # A device whose stream the recorder filed early (publishers run at full speed in
-        # their own processes) may still have its end taps; without the reference's there is
-        # no drift from taps either way.
-        assert len(c["pulse_times_s"]) in (3, 6)
-        assert c["drift_ppm"] is None or c["method"] == "taps+trajectory"
+    for name, c in report["channels"].items():
+        # end taps count where the reference and the channel both still hold theirs
+        want = 6 if holds[ref] and holds[name] else 3
+        assert len(c["pulse_times_s"]) == want, (name, fraction, holds)
+        if want == 3:  # no drift from taps without a second triple
+            assert c["drift_ppm"] is None or c["method"] == "taps+trajectory", name
+    # every cycle the cut left whole is cut out, and none past what the file holds
+    cut_rec = read_recording(cut)
+    t3 = json.loads(truth["tap_times_s"])[2]
+    devices = json.loads(truth["devices"])
+    anchor = int(truth["anchor_unix_ns"])
+    held_s = min((s.stamp_ns[-1] - anchor) * 1e-9 - devices[n]["offset_s"] for n, s in (
+        ("ft", cut_rec.wrench), ("tactile", cut_rec.tactile))) - t3  # ~ppm drift: < 1 ms
+    cycles = json.loads(truth["cycles"])
+    whole_cycles = [c["label"] for c in cycles if c["contact_end_s"] - t3 < held_s - MARGIN_S]
+    labels = [s["label"] for s in report["segments"]]
+    assert labels[: len(whole_cycles)] == whole_cycles, (labels, held_s)
 
 
 def test_a_file_that_is_not_a_recording_is_one_line_error(tmp_path: Path) -> None:
