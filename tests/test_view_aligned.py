@@ -16,7 +16,7 @@ from dashboards.view import ViewError, is_aligned, mcap_to_rrd
 from recorder.align import align
 from recorder.aligned_io import AlignedFile, read_aligned, write_aligned
 from services.sim.recording import simulated_recording
-from tests.conftest import REPO, pbdlab_cmd
+from tests.conftest import call_cli
 from tests.test_view import rerun_cli, rrd_views  # noqa: F401  # rerun_cli is a fixture
 
 SETUP, TRIAL_NO, SEED = "b3c2", 1, 0
@@ -181,8 +181,7 @@ def test_rrd_embeds_the_aligned_blueprint(converted: Converted) -> None:
 def test_view_command_converts_an_aligned_file(converted: Converted, tmp_path: Path) -> None:
     out = tmp_path / "from_cli.rrd"
 
-    res = subprocess.run(pbdlab_cmd("view", str(converted.mcap), "--out", str(out)), cwd=REPO,
-                         capture_output=True, text=True, timeout=300)
+    res = call_cli("view", str(converted.mcap), "--out", str(out))
 
     assert res.returncode == 0, res.stderr
     assert "aligned layout" in res.stderr
