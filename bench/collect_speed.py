@@ -12,8 +12,8 @@ import argparse
 import tempfile
 from pathlib import Path
 
-from services.cli.options import speed as _speed
 from services.app.collect import CollectConfig, collect_dataset
+from services.cli.options import speed as _speed
 
 
 def main() -> None:

@@ -28,6 +28,9 @@ __all__ = ["BenchGraspRequest", "CompoundPlanner", "GenerateGraspsRequest", "Gen
            "train_grasp"]
 
 
+POSE_FIELDS = ("x", "y", "z", "qw", "qx", "qy", "qz")
+
+
 def _positive(name: str, value: float) -> None:
     if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
         raise ParameterError(f"{name} must be a positive number, got {value!r}")
@@ -188,8 +191,10 @@ def _pose(req: PlanGraspRequest) -> np.ndarray:
     if p.shape != (3,) or q.shape != (4,):
         raise ParameterError(f"pose: expected 3 position and 4 quaternion numbers, got "
                              f"{p.size} and {q.size}")
-    if not (np.isfinite(p).all() and np.isfinite(q).all()):
-        raise ParameterError(f"pose {p.tolist() + q.tolist()}: not finite")
+    values = [*p.tolist(), *q.tolist()]
+    bad = [n for n, v in zip(POSE_FIELDS, values, strict=True) if not math.isfinite(v)]
+    if bad:
+        raise ParameterError(f"pose {values}: {', '.join(bad)} not finite")
     norm = float(np.linalg.norm(q))
     if norm < 1e-6:
         raise ParameterError(f"pose: quaternion of norm {norm:.1e} has no orientation")
