@@ -92,7 +92,6 @@ def demonstration_step(out: Path, setup: str, trial: int, seed: int, speed: floa
 
 @dataclass(frozen=True)
 class BottleStep:
-    lines: list[str]  # collect, align and train outcomes, a line each
     report: dict[str, Any]
     model: Path
     bottle: str
@@ -113,17 +112,18 @@ def bottle_step(out: Path, seed: int, progress: Progress = silent,
                                               seed=seed))
     if not collected.ok:
         raise PbdlabError(collected.lines()[-1])
+    progress(collected.lines()[-1])
     done = align_dataset(raw, aligned, jobs=2)
     if not done.ok:
         raise PbdlabError(done.lines()[-1])
+    progress(done.lines()[-1])
     trained = train_bottle(TrainBottleRequest(aligned, model), progress)
     bottle = "b6"
     rrd = out / f"robot_{bottle}.rrd"
     transport = TransportConfig(listen=(free_loopback_endpoint(),))
     result = run_bottle(RunRequest(model=model, bottle=bottle, rrd=rrd, transport=transport),
                         on_cycle=on_cycle)
-    return BottleStep([collected.lines()[-1], done.lines()[-1]], trained.report, model, bottle,
-                      result, rrd)
+    return BottleStep(trained.report, model, bottle, result, rrd)
 
 
 @dataclass(frozen=True)
@@ -187,7 +187,6 @@ def grasp_step(seed: int, progress: Progress = silent) -> GraspStep:
 
 @dataclass(frozen=True)
 class BoxStep:
-    collect_line: str
     report: dict[str, Any]
     intercept: float
     slope: float
@@ -210,6 +209,7 @@ def boxes_step(out: Path, seed: int, progress: Progress = silent) -> BoxStep:
                                         trials=BOX_TRIALS, speed=0.0, seed=seed))
     if not got.ok:
         raise PbdlabError(got.lines()[-1])
+    progress(got.lines()[-1])
     rep = train_boxes(raw, model_dir, seed=seed, cross_validate=False, progress=progress)
     model = DEFAULT_STORE.load(model_dir, "boxes")
     table, _ = measure_effects(model, ("small", "big"), "size", seed=seed, progress=progress)
@@ -221,4 +221,4 @@ def boxes_step(out: Path, seed: int, progress: Progress = silent) -> BoxStep:
     coeffs, reg = infer(table, target_cm)
     rrd = out / "robot_box.rrd"
     res = lift_box(model, table, "size", target_cm / 100.0, seed=seed, rrd=rrd)
-    return BoxStep(got.lines()[-1], rep, reg.intercept, reg.slope, target_cm, coeffs, res, rrd)
+    return BoxStep(rep, reg.intercept, reg.slope, target_cm, coeffs, res, rrd)

@@ -59,9 +59,7 @@ def bottle(args: argparse.Namespace) -> int:
         out(f"  cycle {c.index}: {c.ended}, turned {c.turned_rad:.2f} rad, peak torque "
             f"{c.peak_torque_nm:.2f} N·m, dominant {c.dominant}")
 
-    step = steps.bottle_step(args.out, args.seed, lines_progress("  train: "), on_cycle=show)
-    for line in step.lines:
-        out(line)
+    step = steps.bottle_step(args.out, args.seed, lines_progress("  "), on_cycle=show)
     out(bottle_summary(step.report, step.model))
     r = step.result
     out(f"{step.bottle}: {'the cap came off' if r.opened else 'the cap is still on'} after "
@@ -101,7 +99,6 @@ def boxes(args: argparse.Namespace) -> int:
     out(f"\nMotion primitives (thesis ch. 5): grasping the smallest and the biggest box, "
         f"{steps.BOX_TRIALS} demonstrations each, seen by the Kinect")
     step = steps.boxes_step(args.out, args.seed, lines_progress("  "))
-    out(step.collect_line)
     out(f"  {step.report['n_states']}-state HMMs fitted in {step.report['fit_s']:.2f} s")
     out(f"  effect = {step.intercept:.1f} + {step.slope:.1f}·c(small) cm; a {step.target_cm:g} "
         f"cm box, never demonstrated, needs small={step.coefficients['small']:.2f}, "
