@@ -26,10 +26,7 @@ from recorder.capture import received_counts
 from services.sensors.messages import STREAMS, PreparedStream, prepare
 from services.sensors.player import declare_publisher, play, wait_matching
 from services.sim import devices
-from services.sim.setups import Demonstration as World
-from services.sim.setups import check_setup
-from services.sim.setups import make_demonstration as make_world
-from services.sim.setups import setup_devices as world_devices
+from services.sim.setups import Demonstration, check_setup, make_demonstration, setup_devices
 
 ALL_DEVICES = ("ft", "mocap", "tactile", "kinect")
 
@@ -70,9 +67,9 @@ class SessionPlan:
 
 
 @functools.lru_cache(maxsize=8)
-def demonstration(setup: str, trial: int, seed: int) -> World:
+def demonstration(setup: str, trial: int, seed: int) -> Demonstration:
     """The world of one session; every device and the session queryable share it."""
-    return make_world(setup, trial, seed)
+    return make_demonstration(setup, trial, seed)
 
 
 def prepare_device(plan: SessionPlan, device: str) -> list[PreparedStream]:
@@ -176,7 +173,7 @@ def run_rig(session: zenoh.Session, cfg: RigConfig,
         check_setup(cfg.setup)
     except ValueError as exc:
         raise RigError(str(exc)) from None
-    watching = world_devices(cfg.setup)
+    watching = setup_devices(cfg.setup)
     for d in (*cfg.devices, *cfg.external):
         if d not in STREAMS:
             raise RigError(f"unknown device {d!r}; expected some of {', '.join(ALL_DEVICES)}")
@@ -419,7 +416,7 @@ class DeviceNode:
                 except queue.Empty:
                     continue
                 plan = SessionPlan.from_event(ev)
-                if self.device not in world_devices(plan.setup):
+                if self.device not in setup_devices(plan.setup):
                     say(f"{self.device}: {plan.session_id} is not watched by {self.device}; "
                         f"skipped")
                     continue
