@@ -15,7 +15,7 @@ from recorder.alignment import AlignmentError, AlignParams
 from recorder.reading import read_recording
 from recorder.resample import cap_angle, lowpass, resample_linear, resample_rotation, slerp
 from recorder.taps import PulseSpec, fit_pulse, raised_cosine
-from services.sim.bottle.demonstration import make_bottle_demonstration as make_demonstration
+from services.sim.bottle.demonstration import make_bottle_demonstration
 from services.sim.devices import DEVICE_SPECS, DeviceClock, device_clock
 from services.sim.recording import simulated_recording
 from tests.conftest import CliResult, call_cli, record_trials
@@ -36,7 +36,7 @@ def true_offset_s(demo, device: str, ref: str, clocks=None) -> float:
 @pytest.fixture(scope="module")
 def sim_aligned():
     rec = simulated_recording(SETUP, TRIAL, SEED)
-    return rec, align(rec), make_demonstration(SETUP, TRIAL, SEED)
+    return rec, align(rec), make_bottle_demonstration(SETUP, TRIAL, SEED)
 
 
 # --- pure parts -----------------------------------------------------------------------------
@@ -129,7 +129,7 @@ def test_last_tap_pulse_defines_time_zero(sim_aligned) -> None:
 
 
 def test_a_shifted_channel_is_shifted_back() -> None:
-    demo = make_demonstration(SETUP, TRIAL, SEED)
+    demo = make_bottle_demonstration(SETUP, TRIAL, SEED)
     base = {d: device_clock(demo, d) for d in ("ft", "mocap", "tactile", "kinect")}
     moved = dict(base, tactile=replace(base["tactile"], offset_s=base["tactile"].offset_s + 3.21))
     a = align(simulated_recording(SETUP, TRIAL, SEED, clocks=base))
@@ -143,7 +143,7 @@ def test_a_shifted_channel_is_shifted_back() -> None:
 
 
 def test_drift_is_estimated_from_the_end_taps() -> None:
-    demo = make_demonstration(SETUP, TRIAL, SEED)
+    demo = make_bottle_demonstration(SETUP, TRIAL, SEED)
     drifts = (("ft", 0.0), ("mocap", 300.0), ("tactile", -200.0), ("kinect", 50.0))
     clocks = {d: DeviceClock(offset_s=1.0 + k, drift_ppm=ppm,
                              jitter_s=DEVICE_SPECS[d].stamp_jitter_s)
@@ -183,7 +183,7 @@ def test_cycles_match_the_simulated_contacts(sim_aligned) -> None:
 
 def test_cycles_of_a_four_finger_grasp_end_with_the_contact() -> None:
     # sixteen patches of clipped glove noise sum to a standing force above the off threshold
-    demo = make_demonstration("b3c4", 2, 0)
+    demo = make_bottle_demonstration("b3c4", 2, 0)
     aligned = align(simulated_recording("b3c4", 2, 0))
     t3 = demo.tap_times_s[2]
     assert [s.label for s in aligned.segments] == [c.label for c in demo.cycles]
@@ -230,7 +230,7 @@ def test_a_session_without_a_kinect_aligns_the_other_three(tmp_path: Path) -> No
     assert set(aligned.clocks) == {"ft", "mocap", "tactile"}
     assert "skeleton_m" not in aligned.streams
     assert [s.label for s in aligned.segments] == [
-        c.label for c in make_demonstration(SETUP, TRIAL, SEED).cycles]
+        c.label for c in make_bottle_demonstration(SETUP, TRIAL, SEED).cycles]
     path = tmp_path / "a.mcap"
     write_aligned(path, aligned, source_metadata=rec.metadata)
     assert "skeleton" not in read_aligned(path).series
