@@ -45,8 +45,8 @@ THESIS_SIZES_CM = (27.0, 30.0, 36.0, 40.0)  # Table 5.2
 THESIS_HEIGHTS_CM = (50.0, 55.0, 60.0, 63.0)  # Table 5.4 (the iCub's)
 
 
-def _log(msg: str) -> None:
-    print(msg, file=sys.stderr, flush=True)
+def _log(text: str, done: int | None = None, total: int | None = None) -> None:
+    print(text, file=sys.stderr, flush=True)
 
 
 def _collect(out: Path, seed: int) -> None:
