@@ -270,7 +270,11 @@ def _match(sig: TapSignal, cands: tuple[np.ndarray, np.ndarray], ref_times: np.n
 
 def _find_end_taps(signals: dict[str, TapSignal], params: AlignParams,
                    taps: dict[str, ChannelTaps], ref: str, where: str) -> None:
-    """Fill in the end triples where the reference and a channel both have one."""
+    """Fill in the end triples where the reference and a channel both have one.
+
+    A real tap is felt by every device, so the reference's end triple stands only where some
+    other channel has a triple spaced like it: in a file cut short, bumps between two cycles
+    can look like taps in one channel alone."""
     def window(name: str) -> tuple[np.ndarray, np.ndarray] | None:
         t = signals[name].t_s
         lo = max(taps[name].start[-1].time_s + 2.0, t[-1] - params.search_s)
@@ -282,14 +286,19 @@ def _find_end_taps(signals: dict[str, TapSignal], params: AlignParams,
     if ref_end is None:
         return
     ref_times = pulse_times(ref_end)
-    taps[ref] = ChannelTaps(taps[ref].start, ref_end)
+    matched: dict[str, list[Pulse]] = {}
     for name in signals:
         cands = window(name) if name != ref else None
         if cands is None:
             continue
         try:
-            end = _match(signals[name], cands, ref_times, where, params.search_s, last=True)
+            matched[name] = _match(signals[name], cands, ref_times, where, params.search_s,
+                                   last=True)
         except AlignmentError:
             continue  # a channel whose end taps are unclear keeps the offset-only clock
+    if len(signals) > 1 and not matched:
+        return  # no other device felt these "taps"
+    taps[ref] = ChannelTaps(taps[ref].start, ref_end)
+    for name, end in matched.items():
         taps[name] = ChannelTaps(taps[name].start, end)
 

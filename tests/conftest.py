@@ -25,6 +25,18 @@ from services.transport import TransportConfig, free_loopback_endpoint, open_ses
 REPO = Path(__file__).resolve().parents[1]
 
 
+# Session fixtures that train a model, and the groups of tests that share them: with
+# pytest-xdist's --dist loadgroup every group runs on one worker, so each model is trained
+# once; every other test file is a group of its own (its module fixtures are built once).
+SHARED_MODELS = {"trained_mosaic": "bottle-model", "trained_mimesis": "boxes-model"}
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    for item in items:
+        groups = [g for f, g in SHARED_MODELS.items() if f in getattr(item, "fixturenames", ())]
+        item.add_marker(pytest.mark.xdist_group(groups[0] if groups else item.path.name))
+
+
 @pytest.fixture
 def endpoint() -> str:
     return free_loopback_endpoint()
