@@ -112,8 +112,13 @@ def select_n_components(
     max_iter: int = 100,
     tol: float = 1e-3,
     random_state: int = 0,
+    cross_validate: bool = True,
 ) -> Selection:
     """Number of components by BIC, checked by ``n_folds``-fold cross-validation.
+
+    With ``cross_validate`` False only BIC is computed (a sixth of the fits for 5 folds):
+    the choice is the same, ``cv_mean``/``cv_se`` are NaN, ``cv_best`` is BIC's choice and
+    ``n_folds`` is 0.
 
     For speed the scan uses every ``stride``-th row, with the stride the smallest that keeps
     at most ``max_rows`` rows: at 100 Hz neighbouring rows carry nearly the same information,
@@ -167,18 +172,21 @@ def select_n_components(
             if k > min(len(tr) for tr, _ in folds):
                 continue
             bic[i] = _fit_sklearn(Z, k, reg_covar, max_iter, tol, 1, random_state).bic(Z)
-            for j, (tr, te) in enumerate(folds):
+            for j, (tr, te) in enumerate(folds if cross_validate else []):
                 sk = _fit_sklearn(Z[tr], k, reg_covar, max_iter, tol, 1, random_state)
                 cv[i, j] = sk.score(Z[te]) - log_jac
     if not np.isfinite(bic).any():
         raise ParameterError(f"candidates: {len(Xs)} scan rows are too few for any of "
                              f"{cands.tolist()}; use smaller candidates or more data")
+    i_bic = int(np.argmin(bic))
+    if not cross_validate:
+        return Selection(cands, bic, cv[:, 0], cv[:, 0], int(cands[i_bic]), int(cands[i_bic]),
+                         True, stride, len(Xs), 0, grouped, time.perf_counter() - t0)
     feasible = np.isfinite(bic)
     cv_mean = np.where(feasible, np.nanmean(np.where(feasible[:, None], cv, 0.0), axis=1),
                        np.nan)
     cv_se = np.where(feasible, np.nanstd(np.where(feasible[:, None], cv, 0.0), axis=1, ddof=1)
                      / math.sqrt(n_folds), np.nan)
-    i_bic = int(np.argmin(bic))
     i_cv = int(np.nanargmax(cv_mean))
     agrees = bool(cv_mean[i_bic] >= cv_mean[i_cv] - cv_se[i_cv])
     return Selection(cands, bic, cv_mean, cv_se, int(cands[i_bic]), int(cands[i_cv]), agrees,

@@ -141,12 +141,14 @@ def fit_module(
     max_scan_rows: int = 800,
     reg_covar: float = 1e-4,
     random_state: int = 0,
+    cross_validate: bool = True,
 ) -> Module:
     """Fit a module's forward and inverse GMMs on ``cycles`` (each (n, 3): s rad, τ N·m, F N).
 
     With ``n_components`` None each model's size is chosen by :func:`select_n_components`
     (BIC over ``candidates`` on at most ``max_scan_rows`` strided rows, cross-validated with
-    whole cycles as folds); an int or a (forward, inverse) pair skips the scan. The final
+    whole cycles as folds, unless ``cross_validate`` is False); an int or a (forward,
+    inverse) pair skips the scan. The final
     fits use every row (timings in docs/learning.md).
     """
     if isinstance(cycles, np.ndarray) or len(cycles) == 0:
@@ -168,7 +170,8 @@ def fit_module(
         sel = None
         if k is None:
             sel = select_n_components(X, candidates, groups=groups, max_rows=max_scan_rows,
-                                      reg_covar=reg_covar, random_state=random_state)
+                                      reg_covar=reg_covar, random_state=random_state,
+                                      cross_validate=cross_validate)
             k = sel.n_components
         gmm = GMM(k, input_dims=ins, reg_covar=reg_covar, random_state=random_state).fit(X)
         fitted.append((gmm, sel))

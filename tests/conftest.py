@@ -169,7 +169,9 @@ def trained_mosaic(tmp_path_factory: pytest.TempPathFactory) -> TrainedMosaic:
     """The thesis' 21 demonstrations (7 setups × 3 trials, seed 0): recorded, aligned
     (:func:`align_dataset`, as ``pbdlab align`` does), ``pbdlab train bottle``; once per test
     session. The training (BIC over every candidate size, as the product does) is most of
-    it: Table 4.2 and the b1/b4/b6 runs pin its result."""
+    it: Table 4.2 and the b1/b4/b6 runs pin its result. ``--no-cv`` leaves out the
+    cross-validation beside each scan, which is only reported: the models are the same
+    (``test_gmm``: the choice does not depend on it), in a third of the time."""
     from services.app.align import align_dataset
     from services.sim.bottle.demonstration import TRAINING_SETUPS
 
@@ -178,7 +180,7 @@ def trained_mosaic(tmp_path_factory: pytest.TempPathFactory) -> TrainedMosaic:
     record_trials(raw, TRAINING_SETUPS, (1, 2, 3))
     result = align_dataset(raw, aligned, jobs=1)
     assert result.ok, [f.error for f in result.files if f.error]
-    res = run_cli("train", "bottle", str(aligned), "--out", str(model))
+    res = run_cli("train", "bottle", str(aligned), "--out", str(model), "--no-cv")
     assert res.returncode == 0, f"pbdlab train bottle: {res.stderr[-2000:]}"
     return TrainedMosaic(raw, aligned, model, res.stdout)
 

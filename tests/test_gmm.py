@@ -125,6 +125,19 @@ def test_selection_returns_both_curves_and_subsamples_rows_with_groups() -> None
     np.testing.assert_array_equal(back.bic, sel.bic)
 
 
+def test_bic_alone_chooses_as_with_cross_validation() -> None:
+    rng = np.random.default_rng(3)
+    centres = np.array([[0, 0], [8, 0], [0, 8], [8, 8]], dtype=float)
+    X = centres[rng.integers(0, 4, 800)] + rng.normal(scale=0.5, size=(800, 2))
+    groups = np.repeat(np.arange(8), 100)
+    with_cv = select_n_components(X, (1, 2, 3, 4, 6), groups=groups)
+    bic_only = select_n_components(X, (1, 2, 3, 4, 6), groups=groups, cross_validate=False)
+    assert bic_only.n_components == with_cv.n_components
+    np.testing.assert_array_equal(bic_only.bic, with_cv.bic)
+    assert bic_only.n_folds == 0 and np.isnan(bic_only.cv_mean).all()
+    assert with_cv.n_folds == 5 and np.isfinite(with_cv.cv_mean).all()
+
+
 def test_few_groups_are_left_out_one_at_a_time() -> None:
     X = np.random.default_rng(2).normal(size=(300, 2))
     sel = select_n_components(X, (1, 2), groups=np.repeat([0, 1, 2], 100))

@@ -29,7 +29,10 @@ def register(sub: Any) -> None:
                         "(default 0.10)")
     t.add_argument("--max-gap-s", type=number(0, 10), default=0.1,
                    help="longest run of missing ticks bridged inside a cycle, s (default 0.1)")
-    add_jobs(t, "worker processes for the DTW matrix")
+    t.add_argument("--no-cv", action="store_true",
+                   help="skip the 5-fold cross-validation beside each BIC scan (faster; the "
+                        "models are the same, the report has no CV curves)")
+    add_jobs(t, "worker processes for the DTW matrix and the fits")
     add_seed(t, "GMM fit")
     t.set_defaults(handler=bottle)
 
@@ -75,7 +78,7 @@ def bottle(args: argparse.Namespace) -> int:
     from services.trainer.bottle import TrainConfig
 
     cfg = TrainConfig(n_cycles=args.cycles, margin=args.margin, max_gap_s=args.max_gap_s,
-                      jobs=args.jobs, seed=args.seed)
+                      jobs=args.jobs, seed=args.seed, cross_validate=not args.no_cv)
     with bar("training", "stage") as progress:
         result = train_bottle(TrainBottleRequest(args.dataset, args.out, cfg), progress)
     out(bottle_summary(result.report, args.out))

@@ -59,6 +59,7 @@ class TrainConfig:
     seed: int = 0
     n_components: int | None = None  # None: BIC scan per model; an int fixes every size
     reg_covar: float = 1e-3  # added to every covariance's diagonal, normalised units
+    cross_validate: bool = True  # 5-fold CV beside each BIC scan (reported; BIC chooses)
 
 
 @dataclass
@@ -134,14 +135,16 @@ def _grip_per_torque(cycles: list[Cycle]) -> float:
     return float(np.median(np.concatenate(ratios)))
 
 
-def _fit_job(args: tuple[list[np.ndarray], str, int | None, int, float]) -> Module:
-    cycles, name, k, seed, reg = args
-    return fit_module(cycles, name=name, n_components=k, random_state=seed, reg_covar=reg)
+def _fit_job(args: tuple[list[np.ndarray], str, int | None, int, float, bool]) -> Module:
+    cycles, name, k, seed, reg, cv = args
+    return fit_module(cycles, name=name, n_components=k, random_state=seed, reg_covar=reg,
+                      cross_validate=cv)
 
 
 def _fit_all(groups: list[tuple[str, list[np.ndarray]]], cfg: TrainConfig,
              tick: Callable[[str], None]) -> list[Module]:
-    work = [(cycles, name, cfg.n_components, cfg.seed, cfg.reg_covar) for name, cycles in groups]
+    work = [(cycles, name, cfg.n_components, cfg.seed, cfg.reg_covar, cfg.cross_validate)
+            for name, cycles in groups]
     # biggest first: the two worker processes then finish together
     order = sorted(range(len(work)), key=lambda i: -sum(len(c) for c in work[i][0]))
     out: dict[int, Module] = {}
@@ -165,9 +168,12 @@ def _selection_json(m: Module) -> dict[str, Any]:
         if sel is not None:
             out[f"{part}_selection"] = {
                 "candidates": sel.candidates.tolist(), "bic": sel.bic.tolist(),
-                "cv_mean_loglik": sel.cv_mean.tolist(), "cv_se": sel.cv_se.tolist(),
-                "bic_choice": sel.n_components, "cv_best": sel.cv_best,
-                "cv_agrees": sel.cv_agrees, "rows_scanned": sel.n_rows, "folds": sel.n_folds}
+                "bic_choice": sel.n_components, "rows_scanned": sel.n_rows,
+                "folds": sel.n_folds}
+            if sel.n_folds:  # cross-validated
+                out[f"{part}_selection"].update(
+                    cv_mean_loglik=sel.cv_mean.tolist(), cv_se=sel.cv_se.tolist(),
+                    cv_best=sel.cv_best, cv_agrees=sel.cv_agrees)
     return out
 
 
