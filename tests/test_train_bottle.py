@@ -66,7 +66,25 @@ def test_report_has_table_heatmap_and_bic_curves(trained_mosaic: TrainedMosaic) 
         sel = m["forward_selection"]
         assert m["forward_components"] == sel["bic_choice"]
         assert np.argmin(sel["bic"]) == sel["candidates"].index(sel["bic_choice"])
-        assert sel["folds"] >= 3
+        assert sel["folds"] == 0 and "cv_best" not in sel  # trained with --no-cv
+
+
+def test_the_report_keeps_the_cv_curves_when_cross_validated(
+        trained_mosaic: TrainedMosaic) -> None:
+    from learning.mosaic import fit_module
+    from services.trainer.bottle import _selection_json
+    from services.trainer.bottle_dataset import load_cycles
+
+    data = load_cycles(trained_mosaic.aligned, setups=("b1c3", "b2c3"))
+    cycles = [c.data for c in data.cycles if c.setup == "b1c3"]
+    with_cv = fit_module(cycles, name="b1", candidates=(1, 2, 3))
+    bic_only = fit_module(cycles, name="b1", candidates=(1, 2, 3), cross_validate=False)
+    sel = _selection_json(with_cv)["forward_selection"]
+    assert sel["folds"] >= 3 and len(sel["cv_mean_loglik"]) == 3
+    assert isinstance(sel["cv_agrees"], bool) and sel["cv_best"] in (1, 2, 3)
+    # the same models either way: the CV is only reported
+    assert bic_only.forward.n_components == with_cv.forward.n_components
+    np.testing.assert_array_equal(bic_only.inverse.means_, with_cv.inverse.means_)
 
 
 def test_manifest_names_every_recording_with_its_sha256(trained_mosaic: TrainedMosaic) -> None:
