@@ -8,8 +8,6 @@ it without ``learning/`` importing anything outside itself.
 
 from __future__ import annotations
 
-from sklearn.exceptions import NotFittedError as _SklearnNotFittedError
-
 __all__ = ["NotFittedError", "ParameterError", "PbdlabError"]
 
 
@@ -25,8 +23,10 @@ class ParameterError(PbdlabError, ValueError):
     """
 
 
-class NotFittedError(PbdlabError, _SklearnNotFittedError):
+class NotFittedError(PbdlabError, ValueError, AttributeError):
     """An estimator was used before ``fit`` or ``from_arrays``; the message names its class.
 
-    It is also scikit-learn's ``NotFittedError``, so code that catches that one catches ours.
+    Its bases are those of scikit-learn's ``NotFittedError`` (``ValueError``,
+    ``AttributeError``), without importing scikit-learn: every pbdlab process imports this
+    module, and scikit-learn costs about 2 s to import.
     """

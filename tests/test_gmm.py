@@ -7,9 +7,8 @@ from pathlib import Path
 import gmr
 import numpy as np
 import pytest
-from sklearn.exceptions import NotFittedError
 
-from learning.errors import ParameterError
+from learning.errors import NotFittedError, ParameterError
 from learning.gmm import GMM
 from learning.model_selection import Selection, select_n_components
 from learning.mosaic import forward_rows, inverse_rows

@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from sklearn.exceptions import NotFittedError
 
+from learning.errors import NotFittedError
 from learning.gmm import GMM
 from learning.mosaic import (
     Module,
