@@ -11,8 +11,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from services.cli import main
-from tests.conftest import REPO, pbdlab_cmd
+from tests.conftest import REPO, call_cli, pbdlab_cmd
 
 COMMANDS = [[], ["demo"], ["sensors"], ["sensors", "rig"], ["sensors", "ft"],
             ["sensors", "mocap"], ["sensors", "tactile"], ["sensors", "kinect"], ["record"],
@@ -29,21 +28,11 @@ def run(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
                           cwd=REPO, start_new_session=True)
 
 
-def call(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str, str]:
-    """``pbdlab ARGS`` in this process: the real parser and handlers, (exit code, out, err)."""
-    try:
-        code = main(list(args))
-    except SystemExit as exc:  # argparse's --help and argument errors
-        code = int(exc.code or 0)
-    captured = capsys.readouterr()
-    return code, captured.out, captured.err
-
-
 @pytest.mark.parametrize("cmd", COMMANDS, ids=lambda c: " ".join(c) or "pbdlab")
-def test_every_command_has_help(cmd, capsys):
-    code, out, err = call(capsys, *cmd, "--help")
-    assert code == 0, err
-    assert "usage: pbdlab" in out
+def test_every_command_has_help(cmd):
+    res = call_cli(*cmd, "--help")
+    assert res.returncode == 0, res.stderr
+    assert "usage: pbdlab" in res.stdout
 
 
 def test_help_runs_as_a_user_runs_it():
@@ -55,7 +44,6 @@ def test_help_runs_as_a_user_runs_it():
 def bad_files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     """Files and folders a user might wrongly pass: empty, not MCAP, wrong-kind and
     tampered model folders, a folder with no recordings."""
-    from services.app.grasp import GenerateGraspsRequest, generate_grasps, object_spec
     from services.trainer.artifact import write_artifact
     from services.trainer.grasp import GRASP_VERSION
 
@@ -78,10 +66,7 @@ def bad_files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     effects.write_text("small,big,effect\n1,0,abc\n")
     objects = root / "object.json"
     objects.write_text('{"primitives": [{"name": "box1", "size": [-1, 2, 3]}]}')
-    grasps = root / "grasps"  # a real dataset of a few dozen grasps (pbdlab sim grasps)
-    generate_grasps(GenerateGraspsRequest(object_spec(name="cylinder"), grasps, n=400,
-                                          seed=0, jobs=1))
-    return {"grasps": grasps, "empty": empty, "text": text, "nothing": nothing,
+    return {"empty": empty, "text": text, "nothing": nothing,
             "bottle_kind": bottle_kind, "tampered": tampered, "effects": effects,
             "object": objects, "root": root}
 
@@ -126,8 +111,6 @@ BAD_INPUT = [
     (["train", "grasp", "--data", "{nothing}", "--out", "{root}/m", "--components", "0"],
      "--components"),
     (["train", "grasp", "--data", "{nothing}", "--out", "{root}/m", "--sigma", "0"], "--sigma"),
-    (["train", "grasp", "--data", "{grasps}", "--out", "{root}/m", "--components", "900"],
-     "n_components"),
     (["train", "boxes", "/nonexistent/boxes", "--out", "{root}/m"], "/nonexistent/boxes"),
     (["train", "boxes", "{nothing}", "--out", "{root}/m"], "no *.raw.mcap"),
     (["train", "boxes", "{nothing}", "--out", "{root}/m", "--states", "1"], "--states"),
@@ -177,10 +160,10 @@ BAD_INPUT = [
 
 @pytest.mark.parametrize(("args", "needle"), BAD_INPUT, ids=lambda v: " ".join(v)
                          if isinstance(v, list) else None)
-def test_bad_input_is_one_line_naming_what_was_wrong(args, needle, bad_files, capsys):
-    argv = [a.format(**bad_files) for a in args]
-    code, _out, err = call(capsys, *argv)
-    assert code == 2, err
+def test_bad_input_is_one_line_naming_what_was_wrong(args, needle, bad_files):
+    res = call_cli(*[a.format(**bad_files) for a in args])
+    err = res.stderr
+    assert res.returncode == 2, err
     assert "Traceback" not in err
     lines = err.strip().splitlines()
     errors = [line for line in lines if "error:" in line]

@@ -117,6 +117,14 @@ def test_training_on_a_folder_that_is_not_a_dataset_is_refused(tmp_path: Path) -
     assert res.returncode == 2 and "not a grasp dataset" in last_line(res.stderr)
 
 
+def test_more_gaussians_than_grasps_is_one_line_naming_the_parameter(models: Models,
+                                                                      tmp_path: Path) -> None:
+    res = call_cli("train", "grasp", "--data", str(models.root / "cylinder1.data"), "--out",
+                   str(tmp_path / "m"), "--components", "900")
+    assert res.returncode == 2 and "Traceback" not in res.stderr
+    assert "n_components" in last_line(res.stderr) and "900" in last_line(res.stderr)
+
+
 def test_bench_plans_and_executes_and_prints_the_table_3_1_row(models: Models) -> None:
     res = run_cli("bench", "grasp", "--model", str(models.cylinder), "--queries", "40",
                   "--json", timeout=300)
