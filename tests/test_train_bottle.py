@@ -76,7 +76,7 @@ def test_the_report_keeps_the_cv_curves_when_cross_validated(
     from services.trainer.bottle_dataset import load_cycles
 
     data = load_cycles(trained_mosaic.aligned, setups=("b1c3", "b2c3"))
-    cycles = [c.data for c in data.cycles if c.setup == "b1c3"]
+    cycles = [c.data for c in data.cycles if c.setup == "b1c3"][:6]  # six cycles: five folds
     with_cv = fit_module(cycles, name="b1", candidates=(1, 2, 3))
     bic_only = fit_module(cycles, name="b1", candidates=(1, 2, 3), cross_validate=False)
     sel = _selection_json(with_cv)["forward_selection"]
