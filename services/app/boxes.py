@@ -23,13 +23,17 @@ from learning.arm_angles import ANGLE_NAMES
 from learning.effects import EffectTable, LinearEffect, parse_effects_csv
 from learning.errors import PbdlabError
 from services.app.progress import Progress, silent
+from services.app.store import DEFAULT_STORE, ModelStore
 from services.controller.boxes import Generated, generate_motion
 from services.trainer.boxes import BoxesModel, fit_hmm, read_motion
 
-__all__ = ["EFFECT_COEFFICIENTS", "EFFECT_FILES", "BoxesRequestError", "Generated",
-           "LiftBoxRequest", "TrainBoxesRequest", "effect_kind", "generate_motion", "infer",
+__all__ = ["EFFECT_COEFFICIENTS", "EFFECT_FILES", "BoxesRequestError", "CoefficientResult",
+           "CorrectRequest", "Correction", "EffectsRequest", "EffectsResult", "GenerateRequest",
+           "Generated", "LiftBoxRequest", "MotionResult", "TrainBoxesRequest", "coefficient",
+           "correct", "effect_kind", "effects", "generate", "generate_motion", "infer",
            "keep_effects", "lift", "lift_box", "measure_effects", "motion_csv", "pair_of",
-           "parse_mix", "read_effects", "recognize_file", "train_boxes", "write_text"]
+           "parse_mix", "read_effects", "recognize", "recognize_file", "train_boxes",
+           "write_text"]
 
 # Table 5.1 / 5.3: the mixing coefficients of the first primitive of the pair.
 EFFECT_COEFFICIENTS = (1.0, 0.8, 0.5, 0.2, 0.0)
@@ -246,18 +250,16 @@ class LiftBoxRequest:
     rrd: Path | None = None
 
 
-def lift(req: LiftBoxRequest, store: Any = None, progress: Progress = silent
+def lift(req: LiftBoxRequest, store: ModelStore | None = None, progress: Progress = silent
          ) -> dict[str, Any]:
     """Tables 5.2 / 5.4 end to end: the effects table (measured now if none is kept), the
     mixture for the box, its motion, executed on the two-arm robot."""
-    from services.app.store import DEFAULT_STORE
-
     if req.kind not in EFFECT_FILES:
         raise BoxesRequestError(f"kind must be size or height, got {req.kind!r}")
     if not (isinstance(req.value_m, int | float) and math.isfinite(req.value_m)
             and 0 < req.value_m < 5):
         raise BoxesRequestError(f"{req.kind} must be a length in (0, 5) m, got {req.value_m!r}")
-    model = (store or DEFAULT_STORE).load(req.model, "boxes")
+    model = _load(req.model, store)
     path = req.effects or Path(req.model) / "effects" / EFFECT_FILES[req.kind]
     if Path(path).is_file():
         table = read_effects(path)
@@ -270,9 +272,7 @@ def lift(req: LiftBoxRequest, store: Any = None, progress: Progress = silent
                     allow_extrapolation=req.allow_extrapolation, rrd=req.rrd)
 
 
-def _load(model: Path, store: Any) -> BoxesModel:
-    from services.app.store import DEFAULT_STORE
-
+def _load(model: Path, store: ModelStore | None) -> BoxesModel:
     loaded: BoxesModel = (store or DEFAULT_STORE).load(model, "boxes")
     return loaded
 
@@ -319,7 +319,7 @@ class GenerateRequest:
     rrd: Path | None = None
 
 
-def generate_request(req: GenerateRequest, store: Any = None) -> MotionResult:
+def generate(req: GenerateRequest, store: ModelStore | None = None) -> MotionResult:
     """Eqs. 5.5–5.12: the mixture's HMM, sampled and averaged into one motion."""
     model = _load(req.model, store)
     return _motion(model, parse_mix(req.mix, model.primitives), seed=req.seed,
@@ -351,7 +351,7 @@ class Correction:
                 **{k: v for k, v in m.items() if k != "coefficients"}}
 
 
-def correct(req: CorrectRequest, store: Any = None) -> Correction:
+def correct(req: CorrectRequest, store: ModelStore | None = None) -> Correction:
     """§5.2.4: move the mixture towards the proto-symbol the words name, and generate."""
     from learning.motion_words import apply, parse
 
@@ -364,7 +364,7 @@ def correct(req: CorrectRequest, store: Any = None) -> Correction:
     return Correction(start, req.sentence, cmd.target, cmd.step, new, motion)
 
 
-def recognize(model: Path, recording: Path, store: Any = None) -> dict[str, Any]:
+def recognize(model: Path, recording: Path, store: ModelStore | None = None) -> dict[str, Any]:
     """§5.2.2: the recording's HMM placed in the proto-symbol space, named by the nearest."""
     return recognize_file(_load(model, store), recording)
 
@@ -387,7 +387,7 @@ class EffectsResult:
     lifted: int  # mixtures that lifted a box
 
 
-def effects(req: EffectsRequest, store: Any = None, progress: Progress = silent
+def effects(req: EffectsRequest, store: ModelStore | None = None, progress: Progress = silent
             ) -> EffectsResult:
     """Tables 5.1 / 5.3, written to ``out`` and kept in ``MODEL/effects/``."""
     model = _load(req.model, store)

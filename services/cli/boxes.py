@@ -85,9 +85,10 @@ def register(sub: Any) -> None:
 
 
 def generate(args: argparse.Namespace) -> int:
-    from services.app.boxes import GenerateRequest, generate_request
+    from services.app.boxes import GenerateRequest
+    from services.app.boxes import generate as make
 
-    res = generate_request(GenerateRequest(args.model, args.mix, args.extrapolate, args.seed,
+    res = make(GenerateRequest(args.model, args.mix, args.extrapolate, args.seed,
                                            args.out, args.rrd))
     _warn_if_extrapolated(res)
     if args.json:
