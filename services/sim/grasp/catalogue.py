@@ -54,7 +54,8 @@ def object_spec(name: str) -> ObjectSpec:
     if name in PRIMITIVES:
         return PRIMITIVES[name]
     valid = ", ".join([*FAMILIAR, *PRIMITIVES])
-    raise ValueError(f"unknown object {name!r}; valid objects: {valid} (or a superquadric a1,a2,a3,e1,e2)")
+    raise ValueError(f"unknown object {name!r}; valid objects: {valid} (or a superquadric "
+                     f"a1,a2,a3,e1,e2)")
 
 
 def compound_path(name: str) -> Path:
