@@ -5,16 +5,21 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import rerun as rr
 import rerun.blueprint as rrb
 
+from learning.errors import PbdlabError
+
 __all__ = [
     "AXIS_LENGTH_M",
+    "RrdWriteError",
     "StreamLogger",
     "cap_marker",
     "hand_marker",
+    "save_to",
     "send_properties",
     "write_rrd",
 ]
@@ -54,11 +59,32 @@ def hand_marker(label: str, rgb: tuple[int, int, int] | None = None) -> rr.Point
                        colors=None if rgb is None else [rgb], labels=[label])
 
 
+class RrdWriteError(PbdlabError):
+    """An ``.rrd`` file could not be opened for writing: the path, or Rerun switched off."""
+
+
+def save_to(path: str, blueprint: rrb.Blueprint, application_id: str,
+            recording_id: str | None = None) -> rr.RecordingStream:
+    """A recording stream sent to the file ``path`` with ``blueprint`` as its default
+    layout; a folder that does not exist, or Rerun switched off, is one line naming the
+    file (checked before the stream exists, so nothing is buffered and dropped)."""
+    folder = Path(path).parent
+    if not folder.is_dir():
+        raise RrdWriteError(f"cannot write {path}: no folder {folder}")
+    rec = rr.RecordingStream(application_id, recording_id=recording_id)
+    if not rec.is_enabled():  # type: ignore[misc]  # rerun's stub, not the call, is wrong
+        raise RrdWriteError(f"Rerun logging is disabled (RERUN=off); cannot write {path}")
+    try:
+        rec.save(path, default_blueprint=blueprint)
+    except RuntimeError as exc:  # rerun's Rust side: the file could not be created
+        raise RrdWriteError(f"cannot write {path}: {exc}") from None
+    return rec
+
+
 def write_rrd(path: str, application_id: str, title: str, blueprint: rrb.Blueprint,
               log: Callable[..., None], **kw: Any) -> None:
     """Save ``log(rec, **kw)`` as ``.rrd`` with ``blueprint`` as its default layout."""
-    rec = rr.RecordingStream(application_id)
-    rec.save(path, default_blueprint=blueprint)
+    rec = save_to(path, blueprint, application_id)
     rec.send_recording_name(title)
     log(rec, **kw)
     rec.flush()

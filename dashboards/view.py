@@ -23,6 +23,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from dashboards import aligned, raw
+from dashboards.rrd import save_to
 from recorder.arrays import RecordingArrays
 from recorder.reading import RecordingReadError, read_recording
 
@@ -197,11 +198,8 @@ def mcap_to_rrd(
     board = _open(mcap_path, rig)
     rrd_path = Path(rrd_path)
     partial = rrd_path.with_name(f".{rrd_path.name}.partial")
-    rec = rr.RecordingStream(application_id, recording_id=board.recording_id)
-    if not rec.is_enabled():  # type: ignore[misc]  # rerun's stub, not the call, is wrong
-        raise RuntimeError(f"Rerun logging is disabled (RERUN=off); cannot write {rrd_path}")
+    rec = save_to(str(partial), board.blueprint, application_id, board.recording_id)
     try:
-        rec.save(partial, default_blueprint=board.blueprint)
         board.log(rec, True)
         rec.flush()
         rec.disconnect()  # closes the file sink and writes its footer

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from tests.conftest import REPO, call_cli, pbdlab_cmd
+from tests.conftest import REPO, call_cli, pbdlab_cmd, record_trials
 
 COMMANDS = [[], ["demo"], ["sensors"], ["sensors", "rig"], ["sensors", "ft"],
             ["sensors", "mocap"], ["sensors", "tactile"], ["sensors", "kinect"], ["record"],
@@ -66,7 +66,8 @@ def bad_files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     effects.write_text("small,big,effect\n1,0,abc\n")
     objects = root / "object.json"
     objects.write_text('{"primitives": [{"name": "box1", "size": [-1, 2, 3]}]}')
-    return {"empty": empty, "text": text, "nothing": nothing,
+    raw = record_trials(root / "raw", ["box_small"], [1], devices=("kinect",))[0]  # a real one
+    return {"raw": raw, "empty": empty, "text": text, "nothing": nothing,
             "bottle_kind": bottle_kind, "tampered": tampered, "effects": effects,
             "object": objects, "root": root}
 
@@ -101,6 +102,7 @@ BAD_INPUT = [
     (["view", "/nonexistent/y.mcap", "--out", "{root}/y.rrd"], "/nonexistent/y.mcap"),
     (["view", "{text}", "--out", "{root}/y.rrd"], "notes.raw.mcap"),
     (["view", "{text}", "--web-port", "99999"], "--web-port"),
+    (["view", "{raw}", "--out", "/nonexistent/dir/x.rrd"], "no folder /nonexistent/dir"),
     (["train", "bottle", "/nonexistent/al", "--out", "{root}/m"], "/nonexistent/al"),
     (["train", "bottle", "{nothing}", "--out", "{root}/m"], "nothing"),
     (["train", "bottle", "{nothing}", "--out", "{root}/m", "--cycles", "0"], "--cycles"),
