@@ -168,26 +168,30 @@ def require_arrays(arrays: Mapping[str, Any], keys: Iterable[str], owner: str) -
         raise ParameterError(f"{owner} arrays: missing {', '.join(missing)}")
 
 
-def check_rows(X: Any, n_features: int | None, name: str) -> np.ndarray:
-    """``X`` as a finite float (n_samples, n_features) array with n_samples ≥ 1.
+def check_rows(X: Any, n_features: int | None, name: str, *, rows: str = "samples",
+               columns: str = "columns", error: type[ParameterError] = ParameterError
+               ) -> np.ndarray:
+    """``X`` as a finite float (n_rows, n_features) array with at least one row and column.
 
-    A :class:`ParameterError` names ``name`` and says what was wrong and where.
+    An ``error`` (a :class:`ParameterError`) names ``name`` and says what was wrong and
+    where; ``rows`` and ``columns`` are the words for them ("frames" and "features" for a
+    motion).
     """
     try:
         arr = np.asarray(X, dtype=float)
     except (TypeError, ValueError) as exc:
-        raise ParameterError(f"{name}: expected an array of numbers, found "
-                             f"{type(X).__name__}") from exc
+        raise error(f"{name}: expected an array of numbers, found "
+                    f"{type(X).__name__}") from exc
     if arr.ndim != 2:
-        raise ParameterError(f"{name}: expected a 2-D array (n_samples, n_features), found "
-                             f"shape {arr.shape}")
+        raise error(f"{name}: expected a 2-D array (n_{rows}, n_features), found "
+                    f"shape {arr.shape}")
     if n_features is not None and arr.shape[1] != n_features:
-        raise ParameterError(f"{name}: expected {n_features} columns, found {arr.shape[1]}")
-    if arr.shape[0] == 0:
-        raise ParameterError(f"{name}: no rows")
+        raise error(f"{name}: expected {n_features} {columns}, found {arr.shape[1]}")
+    if arr.shape[0] == 0 or arr.shape[1] == 0:
+        raise error(f"{name}: expected {rows} and {columns}, found shape {arr.shape}")
     bad = ~np.isfinite(arr).all(axis=1)
     if bad.any():
-        rows = np.flatnonzero(bad)
-        raise ParameterError(f"{name}: {len(rows)} row(s) with NaN or infinity, first at row "
-                             f"{rows[0]}")
+        where = np.flatnonzero(bad)
+        raise error(f"{name}: {len(where)} row(s) with NaN or infinity, first at row "
+                    f"{where[0]}")
     return arr

@@ -40,6 +40,7 @@ from learning.base import (
     Interval,
     Options,
     Real,
+    check_rows,
     require_arrays,
 )
 from learning.errors import ParameterError
@@ -75,21 +76,8 @@ class MimesisWarning(UserWarning):
 
 def check_sequence(seq: Any, n_features: int | None, name: str) -> np.ndarray:
     """One sequence as a finite float (n_frames, n_features) array; else MimesisError."""
-    try:
-        arr = np.asarray(seq, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise MimesisError(f"{name}: expected an array of numbers, found "
-                           f"{type(seq).__name__}") from exc
-    if arr.ndim != 2:
-        raise MimesisError(f"{name}: expected a 2-D array (n_frames, n_features), found shape "
-                           f"{arr.shape}")
-    if n_features is not None and arr.shape[1] != n_features:
-        raise MimesisError(f"{name}: expected {n_features} features, found {arr.shape[1]}")
-    if arr.shape[0] == 0 or arr.shape[1] == 0:
-        raise MimesisError(f"{name}: expected frames and features, found shape {arr.shape}")
-    if not np.isfinite(arr).all():
-        raise MimesisError(f"{name}: expected finite values, found NaN or infinity")
-    return arr
+    return check_rows(seq, n_features, name, rows="frames", columns="features",
+                      error=MimesisError)
 
 
 def check_sequences(sequences: Any, min_frames: int) -> list[np.ndarray]:

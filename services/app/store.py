@@ -17,7 +17,7 @@ from typing import Any
 
 from services.trainer.artifact import ARRAYS, MANIFEST, ArtifactError
 
-__all__ = ["KINDS", "ModelStore", "read_kind"]
+__all__ = ["DEFAULT_STORE", "KINDS", "ModelStore", "read_kind", "read_manifest"]
 
 
 def _bottle(folder: Path) -> Any:
