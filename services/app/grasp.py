@@ -24,8 +24,8 @@ from services.app.store import DEFAULT_STORE, ModelStore
 
 __all__ = ["BenchGraspRequest", "CompoundPlanner", "GenerateGraspsRequest", "GeneratedGrasps",
            "PlanGraspRequest", "PlannedGrasp", "TrainGraspRequest", "TrainedGrasp",
-           "bench_grasps", "compound_planner", "generate_grasps", "object_spec", "plan_grasp",
-           "train_grasp"]
+           "bench_grasps", "combine", "compound_planner", "generate_grasps", "object_spec",
+           "plan_grasp", "train_grasp"]
 
 
 POSE_FIELDS = ("x", "y", "z", "qw", "qx", "qy", "qz")
@@ -130,15 +130,31 @@ class CompoundPlanner:
     primitives: int
 
 
-def compound_planner(object_path: Path, primitives: Path,
-                     store: ModelStore = DEFAULT_STORE) -> CompoundPlanner:
-    """Primitive models from ``primitives/<name>/`` combined for the compound object in
-    ``object_path`` (Eq. 3.29); no retraining."""
+def combine(doc: Any, models: dict[str, Any], where: str = "object") -> Any:
+    """The compound object ``doc`` (its JSON, parsed) planned with the primitives' fitted
+    grasp models, by primitive name (Eq. 3.29); no retraining."""
     from learning.compound_grasp import CompoundGraspModel
     from learning.superquadric import parse_compound
 
     try:
-        prims = parse_compound(json.loads(Path(object_path).read_text()))
+        prims = parse_compound(doc)
+    except ValueError as exc:
+        raise ParameterError(f"{where}: {exc}") from None
+    missing = sorted({p.name for p in prims} - set(models))
+    if missing:
+        raise ParameterError(f"{where}: no grasp model for primitive {missing[0]!r}")
+    return CompoundGraspModel().fit(prims, {n: models[n] for n in {p.name for p in prims}})
+
+
+def compound_planner(object_path: Path, primitives: Path,
+                     store: ModelStore = DEFAULT_STORE) -> CompoundPlanner:
+    """Primitive models from ``primitives/<name>/`` combined for the compound object in
+    ``object_path`` (Eq. 3.29); no retraining."""
+    from learning.superquadric import parse_compound
+
+    try:
+        doc = json.loads(Path(object_path).read_text())
+        prims = parse_compound(doc)
     except OSError as exc:
         raise ParameterError(f"{object_path}: {exc.strerror or exc}") from None
     except ValueError as exc:
@@ -150,7 +166,8 @@ def compound_planner(object_path: Path, primitives: Path,
             raise ParameterError(f"{folder}: no model for primitive {name!r} (train one with "
                                  f"pbdlab train grasp)")
         models[name] = store.load(folder, "grasp").model
-    return CompoundPlanner(CompoundGraspModel().fit(prims, models), Path(object_path), len(prims))
+    return CompoundPlanner(combine(doc, models, str(object_path)), Path(object_path),
+                           len(prims))
 
 
 @dataclass(frozen=True)

@@ -26,13 +26,14 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 
 from learning.mosaic import MosaicController
 
-__all__ = ["CycleResult", "RunConfig", "RunResult", "RunTrace", "run_bottle"]
+__all__ = ["CycleResult", "RunConfig", "RunResult", "RunTrace", "Stepper", "Tick", "TurnStepper",
+           "run_bottle"]
 
 
 @dataclass(frozen=True)
@@ -136,28 +137,50 @@ class RunResult:
                               for c in self.cycles]}
 
 
-# on_tick(t_s, reading, command (τ, F), responsibilities, dominant index, mode)
-TickHook = Callable[[float, Any, tuple[float, float], np.ndarray, int, str], None]
+class Tick(NamedTuple):
+    """One turning tick's answer: the command (τ N·m, F N) with the compensation and the
+    hand's limits applied, the responsibilities, and whether the task is outside."""
+
+    command: tuple[float, float]
+    responsibilities: np.ndarray
+    outside: bool
 
 
-def _turn(world: Any, ctl: MosaicController, cfg: RunConfig, k: int, trace: RunTrace,
-          on_tick: TickHook | None) -> CycleResult:
-    """One TURNING(): MOSAIC steps until the turn is done, it times out, or it is outside."""
-    names = list(ctl.names_)
-    ctl.reset()
-    reading = world.reach()
-    cap0 = reading.cap_angle_rad
-    s_prev = reading.wrist_rad
-    a_prev = np.array([reading.torque_nm, reading.grip_n])
-    lams: list[np.ndarray] = []
-    peak_tau, peak_f, ended = 0.0, 0.0, "timeout"
-    for _ in range(int(cfg.max_turn_s * cfg.rate_hz)):
-        s_t = reading.wrist_rad
+class Stepper(Protocol):
+    """A turning controller: in this process (:class:`TurnStepper`) or a control session of
+    the HTTP service (:class:`services.api.client.RemoteStepper`)."""
+
+    names: tuple[str, ...]
+
+    def begin(self) -> None:
+        """The start of a turn: the filter starts afresh."""
+
+    def step(self, displacement_rad: float, torque_nm: float, grip_n: float) -> Tick:
+        """What the robot measured this tick → what it is told to do."""
+        ...
+
+
+class TurnStepper:
+    """The state of one turning controller: the MOSAIC filter, the previous tick, the desired
+    motion v(s) and the hand's limits; a tick in, a command out (the body of TURNING())."""
+
+    def __init__(self, ctl: MosaicController, cfg: RunConfig) -> None:
+        self.ctl, self.cfg = ctl, cfg
+        self.names = tuple(ctl.names_)
+        self._prev: tuple[float, np.ndarray] | None = None
+
+    def begin(self) -> None:
+        self.ctl.reset()
+        self._prev = None
+
+    def step(self, displacement_rad: float, torque_nm: float, grip_n: float) -> Tick:
+        cfg, s_t = self.cfg, float(displacement_rad)
+        # the first tick of a turn takes what it measures as the previous tick too
+        s_prev, a_prev = self._prev or (s_t, np.array([torque_nm, grip_n], dtype=float))
         rate = cfg.rate_rad_s(max(s_t, 0.0))
-        step = ctl.step(s_t, s_prev, a_prev, s_t + rate / cfg.rate_hz)
+        step = self.ctl.step(s_t, s_prev, a_prev, s_t + rate / cfg.rate_hz)
         if step.outside:
-            ended = "outside"
-            break
+            return Tick((0.0, 0.0), step.responsibilities, True)
         tau, grip = float(step.action[0]), float(step.action[1])
         comp = 0.0
         if s_t > cfg.moving_rad:  # compensational torque: the lag behind the demonstrated rate
@@ -167,17 +190,38 @@ def _turn(world: Any, ctl: MosaicController, cfg: RunConfig, k: int, trace: RunT
         # move (the demonstrator's "push harder"); the hand's limits bound that.
         command = (min(tau + comp, cfg.max_torque_nm),
                    min(max(grip + cfg.grip_per_torque * comp, 0.0), cfg.max_grip_n))
-        lams.append(step.responsibilities)
-        trace.add(reading.t_s, reading.cap_angle_rad, k, True, reading.torque_nm,
-                  reading.grip_n, step.responsibilities)
-        if on_tick is not None:
-            on_tick(reading.t_s, reading, command, step.responsibilities,
-                    int(np.argmax(step.responsibilities)), "turn")
         # The modules see the grip their own command produced: the compensation's share is
         # taken off, or it would be fed back and added again every tick.
-        s_prev = s_t
-        a_prev = np.array([reading.torque_nm, reading.grip_n - cfg.grip_per_torque * comp])
-        reading = world.step(*command)
+        self._prev = (s_t, np.array([torque_nm, grip_n - cfg.grip_per_torque * comp]))
+        return Tick(command, step.responsibilities, False)
+
+
+# on_tick(t_s, reading, command (τ, F), responsibilities, dominant index, mode)
+TickHook = Callable[[float, Any, tuple[float, float], np.ndarray, int, str], None]
+
+
+def _turn(world: Any, stepper: Stepper, cfg: RunConfig, k: int, trace: RunTrace,
+          on_tick: TickHook | None) -> CycleResult:
+    """One TURNING(): controller ticks until the turn is done, it times out, or it is
+    outside."""
+    names = list(stepper.names)
+    stepper.begin()
+    reading = world.reach()
+    cap0 = reading.cap_angle_rad
+    lams: list[np.ndarray] = []
+    peak_tau, peak_f, ended = 0.0, 0.0, "timeout"
+    for _ in range(int(cfg.max_turn_s * cfg.rate_hz)):
+        tick = stepper.step(reading.wrist_rad, reading.torque_nm, reading.grip_n)
+        if tick.outside:
+            ended = "outside"
+            break
+        lams.append(tick.responsibilities)
+        trace.add(reading.t_s, reading.cap_angle_rad, k, True, reading.torque_nm,
+                  reading.grip_n, tick.responsibilities)
+        if on_tick is not None:
+            on_tick(reading.t_s, reading, tick.command, tick.responsibilities,
+                    int(np.argmax(tick.responsibilities)), "turn")
+        reading = world.step(*tick.command)
         peak_tau = max(peak_tau, reading.torque_nm)
         peak_f = max(peak_f, reading.grip_n)
         if reading.wrist_rad >= cfg.turn_rad:
@@ -194,20 +238,23 @@ def _turn(world: Any, ctl: MosaicController, cfg: RunConfig, k: int, trace: RunT
                        {n: float(v) for n, v in zip(names, mean, strict=True)}, len(lams), ended)
 
 
-def run_bottle(world: Any, ctl: MosaicController, cfg: RunConfig, *, bottle: str = "",
+def run_bottle(world: Any, ctl: MosaicController | Stepper, cfg: RunConfig, *,
+               bottle: str = "",
                on_tick: TickHook | None = None,
                on_cycle: Callable[[CycleResult], None] | None = None) -> RunResult:
     """Algorithm 2: four reach–turn–release cycles, then more until the cap lifts.
 
     ``world`` is a :class:`services.sim.robot_world.BottleWorld` (or a hardware driver with
     the same reach/step/release/lift contract). Stops early when the controller says the
-    task is outside what it learnt, or after ``cfg.max_cycles``.
+    task is outside what it learnt, or after ``cfg.max_cycles``. ``ctl`` is a fitted
+    controller (run here) or a :class:`Stepper` (e.g. a session of the HTTP service).
     """
+    stepper = TurnStepper(ctl, cfg) if isinstance(ctl, MosaicController) else ctl
     trace = RunTrace()
     cycles: list[CycleResult] = []
     opened = outside = False
     for k in range(1, cfg.max_cycles + 1):
-        result = _turn(world, ctl, cfg, k, trace, on_tick)
+        result = _turn(world, stepper, cfg, k, trace, on_tick)
         cycles.append(result)
         if on_cycle is not None:
             on_cycle(result)
@@ -217,4 +264,4 @@ def run_bottle(world: Any, ctl: MosaicController, cfg: RunConfig, *, bottle: str
         if k >= cfg.min_cycles and world.lift():
             opened = True
             break
-    return RunResult(bottle, opened, cycles, list(ctl.names_), outside, trace)
+    return RunResult(bottle, opened, cycles, list(stepper.names), outside, trace)

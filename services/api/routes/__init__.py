@@ -1,0 +1,16 @@
+"""The service's routes, one module per family; ``(router, needs the token)`` in order."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter
+
+from services.api.routes import bottle, grasp, health, models
+
+__all__ = ["ROUTERS"]
+
+ROUTERS: list[tuple[APIRouter, bool]] = [
+    (health.router, False),
+    (models.router, True),
+    (grasp.router, True),
+    (bottle.router, True),
+]

@@ -1,0 +1,38 @@
+"""``/healthz`` (alive), ``/readyz`` (registry loaded), ``/metrics`` (Prometheus)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import APIRouter, Depends, Request
+from fastapi.responses import Response
+from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
+
+from services.api.app import ERRORS, require_token, service
+
+router = APIRouter(tags=["health"])
+
+
+@router.get("/healthz", summary="the process answers (no token needed)")
+async def healthz() -> dict[str, str]:
+    return {"status": "ok"}
+
+
+@router.get("/readyz", summary="the registry is loaded: models by state",
+            dependencies=[Depends(require_token)], responses={401: ERRORS[401]})
+async def readyz(request: Request) -> dict[str, Any]:
+    svc = service(request)
+    entries = svc.registry.entries()
+    return {"ready": svc.registry.scans > 0,
+            "models": sum(e.error is None for e in entries),
+            "broken": sum(e.error is not None for e in entries),
+            "jobs": svc.jobs is not None}
+
+
+@router.get("/metrics", summary="Prometheus text format: latency per route, sessions, jobs",
+            dependencies=[Depends(require_token)], responses={
+                401: ERRORS[401], 200: {"content": {CONTENT_TYPE_LATEST: {}},
+                                        "description": "Prometheus exposition format"}},
+            response_class=Response)
+async def metrics(request: Request) -> Response:
+    return Response(generate_latest(service(request).metrics), media_type=CONTENT_TYPE_LATEST)
