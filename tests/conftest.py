@@ -120,6 +120,40 @@ def call_cli(*args: str) -> CliResult:
     return CliResult(code, out.getvalue(), err.getvalue())
 
 
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port nothing listens on at ``host`` now."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
+
+
+def start_service(procs: Procs, models: Path, *args: str, host: str = "127.0.0.1",
+                  wait_s: float = 120.0) -> str:
+    """``pbdlab serve --models MODELS ARGS`` on a free port at ``host``, as a user starts it;
+    its URL once ``/healthz`` answers. ``procs`` ends it."""
+    import time
+
+    import httpx
+
+    port = free_port(host)
+    p = procs.start(pbdlab_cmd("serve", "--models", str(models), "--host", host, "--port",
+                               str(port), *args), stderr=subprocess.PIPE)
+    url = f"http://{host}:{port}"
+    deadline = time.monotonic() + wait_s
+    while time.monotonic() < deadline:
+        if p.poll() is not None:
+            raise AssertionError(f"pbdlab serve exited {p.returncode}: "
+                                 f"{p.stderr.read().decode() if p.stderr else ''}")
+        try:
+            if httpx.get(f"{url}/healthz", timeout=2.0).status_code == 200:
+                return url
+        except httpx.HTTPError:
+            time.sleep(0.1)
+    raise AssertionError(f"pbdlab serve did not answer at {url} within {wait_s:g} s")
+
+
 def last_line(text: str) -> str:
     lines = text.strip().splitlines()
     return lines[-1] if lines else ""

@@ -1,0 +1,78 @@
+"""``pbdlab serve``: uvicorn around :func:`services.api.app.create_app`.
+
+Bound to anything but a loopback address, the service refuses to start without a token.
+With ``workers`` > 1 uvicorn starts that many processes, each building the app from the
+same configuration (passed in ``PBDLAB_SERVE_CONFIG``); the registry is read by each, but a
+control session or a training job lives in the process that opened it, so those routes are
+for one worker (or one keep-alive connection per session).
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import json
+import os
+import socket
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+from learning.errors import ParameterError
+from services.api.app import ServiceConfig, create_app
+
+__all__ = ["app_from_env", "is_loopback", "serve"]
+
+ENV = "PBDLAB_SERVE_CONFIG"
+
+
+def is_loopback(host: str) -> bool:
+    """Whether every address ``host`` names is a loopback one (127.0.0.0/8, ::1)."""
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        pass
+    try:
+        infos = socket.getaddrinfo(host, None)
+    except OSError:
+        return False
+    return bool(infos) and all(ipaddress.ip_address(i[4][0]).is_loopback for i in infos)
+
+
+def check(config: ServiceConfig, host: str) -> None:
+    """One line for a configuration that must not start."""
+    if not config.models.is_dir():
+        raise ParameterError(f"models folder {config.models}: no such folder")
+    if config.data is not None and not config.data.is_dir():
+        raise ParameterError(f"data folder {config.data}: no such folder")
+    if config.token is None and not is_loopback(host):
+        raise ParameterError(f"host {host}: not a loopback address; listening there needs a "
+                             f"token")
+
+
+def _encode(config: ServiceConfig) -> str:
+    d = asdict(config)
+    return json.dumps({k: (str(v) if isinstance(v, Path) else v) for k, v in d.items()})
+
+
+def app_from_env() -> Any:
+    """The app for one uvicorn worker, from the configuration the parent left in ``ENV``."""
+    d = json.loads(os.environ[ENV])
+    d["models"] = Path(d["models"])
+    d["data"] = Path(d["data"]) if d["data"] else None
+    d["cors_origins"] = tuple(d["cors_origins"])
+    return create_app(ServiceConfig(**d))
+
+
+def serve(config: ServiceConfig, *, host: str = "127.0.0.1", port: int = 8000,
+          workers: int = 1, log_level: str = "warning", access_log: bool = False) -> None:
+    """Run until interrupted; the registry is scanned before the first answer."""
+    import uvicorn
+
+    check(config, host)
+    kw: dict[str, Any] = {"host": host, "port": port, "log_level": log_level,
+                          "access_log": access_log, "timeout_graceful_shutdown": 5}
+    if workers > 1:
+        os.environ[ENV] = _encode(config)
+        uvicorn.run("services.api.server:app_from_env", factory=True, workers=workers, **kw)
+    else:
+        uvicorn.run(create_app(config), **kw)
