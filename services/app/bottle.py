@@ -10,7 +10,7 @@ from pathlib import Path
 from learning.errors import ParameterError
 from services.app.progress import Progress, silent
 from services.app.store import DEFAULT_STORE, ModelStore
-from services.controller.bottle import CycleResult, RunResult
+from services.controller.bottle import CycleResult, RunConfig, RunResult, Stepper
 from services.controller.bottle_run import RunRequest
 from services.sim.bottle.demonstration import BOTTLES as _BOTTLES
 from services.trainer.bottle import TrainConfig, TrainResult
@@ -45,8 +45,11 @@ def train_bottle(req: TrainBottleRequest, progress: Progress = silent) -> TrainR
 
 
 def run_bottle(req: RunRequest, on_cycle: Callable[[CycleResult], None] | None = None,
-               store: ModelStore = DEFAULT_STORE) -> RunResult:
-    """Algorithm 2 on the robot in pybullet, published on zenoh (recorded with ``out``)."""
+               store: ModelStore = DEFAULT_STORE,
+               controller: tuple[Stepper, RunConfig] | None = None) -> RunResult:
+    """Algorithm 2 on the robot in pybullet, published on zenoh (recorded with ``out``).
+    With ``controller`` (a remote session and its run configuration) the turning ticks go
+    there and ``req.model`` is not read."""
     from services.controller.bottle_run import run_request
 
     if req.bottle not in BOTTLES:
@@ -54,4 +57,6 @@ def run_bottle(req: RunRequest, on_cycle: Callable[[CycleResult], None] | None =
                              f"{', '.join(BOTTLES)}")
     if not (isinstance(req.max_cycles, int) and req.max_cycles >= 1):
         raise ParameterError(f"max_cycles must be at least 1, got {req.max_cycles!r}")
+    if controller is not None:
+        return run_request(req, on_cycle=on_cycle, controller=controller)
     return run_request(req, loaded=store.load(req.model, "bottle"), on_cycle=on_cycle)

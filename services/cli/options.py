@@ -7,8 +7,12 @@ import math
 import os
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from services.transport import TransportConfig
+
+if TYPE_CHECKING:
+    from services.api.client import Client
 
 DEFAULT_JOBS = min(2, os.cpu_count() or 1)
 
@@ -107,3 +111,21 @@ def pose(text: str) -> tuple[tuple[float, float, float], tuple[float, float, flo
     except ValueError:
         raise argparse.ArgumentTypeError(f"pose {text!r}: not all numbers") from None
     return (v[0], v[1], v[2]), (v[3], v[4], v[5], v[6])
+
+
+def add_api(p: argparse.ArgumentParser, what: str) -> None:
+    """``--api URL`` (and its token): the model lives on a ``pbdlab serve`` there."""
+    g = p.add_argument_group("HTTP service")
+    g.add_argument("--api", metavar="URL", default=None,
+                   help=f"use the model on the pbdlab serve at URL, e.g. http://127.0.0.1:8000; "
+                        f"--model is then its name there; {what}")
+    g.add_argument("--token-file", type=Path, default=None,
+                   help="file whose first line is the service's bearer token")
+
+
+def api_client(args: argparse.Namespace) -> Client:
+    """The client of ``--api`` (with the token of ``--token-file``)."""
+    from services.api.client import Client, read_token
+
+    token = read_token(args.token_file) if args.token_file is not None else None
+    return Client(args.api, token=token)

@@ -6,7 +6,16 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from services.cli.options import add_json, add_seed, add_transport, number, positive_int, transport
+from services.cli.options import (
+    add_api,
+    add_json,
+    add_seed,
+    add_transport,
+    api_client,
+    number,
+    positive_int,
+    transport,
+)
 from services.cli.output import err, out, out_json
 
 
@@ -22,7 +31,9 @@ def register(sub: Any) -> None:
                     "the command from the inverse models, plus the compensational torque), "
                     "release; four cycles, then more until the cap lifts. The run is "
                     "published on zenoh; --out records it.")
-    r.add_argument("--model", type=Path, required=True, help="model folder (pbdlab train bottle)")
+    r.add_argument("--model", type=Path, required=True,
+                   help="model folder (pbdlab train bottle), or its name on the service with "
+                        "--api")
     r.add_argument("--bottle", choices=sorted(BOTTLES), required=True,
                    help="bottle to open (b1, b4 trained on; b5, b6 novel)")
     r.add_argument("--tight", action="store_true",
@@ -38,6 +49,8 @@ def register(sub: Any) -> None:
     r.add_argument("--rig", default="robot1", help="rig name in the key expressions")
     add_seed(r, "sensor-noise")
     add_transport(r)
+    add_api(r, "every turning tick is one request to its control session, the robot runs "
+               "here")
     r.set_defaults(handler=bottle)
 
     r = kind.add_parser(
@@ -79,12 +92,18 @@ def bottle(args: argparse.Namespace) -> int:
 
     from services.app.store import DEFAULT_STORE
 
-    DEFAULT_STORE.load(args.model, "bottle")  # a bad folder is refused before anything starts
     if not args.json:
         kind = "one GMM over all data" if args.single_gmm else "MOSAIC modules"
         state = " (loosely screwed)" if req.loose else ""
-        err(f"opening {args.bottle}{state} with {kind} from {args.model}")
-    result = run_bottle(req, on_cycle=show)
+        where = f" on {args.api}" if args.api else ""
+        err(f"opening {args.bottle}{state} with {kind} from {args.model}{where}")
+    if args.api is not None:
+        with api_client(args) as api, api.stepper(str(args.model),
+                                                  single=args.single_gmm) as remote:
+            result = run_bottle(req, on_cycle=show, controller=(remote, remote.config))
+    else:
+        DEFAULT_STORE.load(args.model, "bottle")  # a bad folder is refused before it starts
+        result = run_bottle(req, on_cycle=show)
     if args.json:
         out_json(result.to_json())
     else:

@@ -9,14 +9,15 @@ the Rerun file.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 import schemas
-from services.controller.bottle import CycleResult, RunConfig, RunResult, run_bottle
+from learning.mosaic import MosaicController
+from services.controller.bottle import CycleResult, RunConfig, RunResult, Stepper, run_bottle
 from services.controller.node import RobotNode, RunSession
 from services.trainer.bottle import BottleModel
 from services.transport import TransportConfig, open_session
@@ -90,18 +91,26 @@ def _import_pybullet_quietly() -> None:
 
 
 def run_request(req: RunRequest, *, loaded: BottleModel | None = None,
-                on_cycle: Callable[[CycleResult], None] | None = None) -> RunResult:
-    """Run one bottle; raises ``ArtifactError`` for a bad model folder."""
+                on_cycle: Callable[[CycleResult], None] | None = None,
+                controller: tuple[Stepper, RunConfig] | None = None) -> RunResult:
+    """Run one bottle; raises ``ArtifactError`` for a bad model folder. ``controller``: a
+    turning controller that is not this process's (a session of the HTTP service) and the
+    run configuration it gave; the model folder is then not read."""
     from recorder.capture import Capture, CaptureConfig
 
     _import_pybullet_quietly()
     from services.sim.bottle.world import BottleWorld, WorldConfig
     from services.trainer.bottle import load_bottle_model
 
-    model = loaded if loaded is not None else load_bottle_model(req.model)
-    ctl = model.fresh(single=req.single)
-    cfg = RunConfig(turn_rad=model.turn_rad, rate_by_s_rad_s=model.rate_by_s_rad_s,
-                    grip_per_torque=model.grip_per_torque, max_cycles=req.max_cycles)
+    ctl: MosaicController | Stepper
+    if controller is None:
+        model = loaded if loaded is not None else load_bottle_model(req.model)
+        ctl = model.fresh(single=req.single)
+        cfg = RunConfig(turn_rad=model.turn_rad, rate_by_s_rad_s=model.rate_by_s_rad_s,
+                        grip_per_torque=model.grip_per_torque, max_cycles=req.max_cycles)
+    else:
+        ctl, cfg = controller[0], replace(controller[1], max_cycles=req.max_cycles)
+    names = ctl.names_ if isinstance(ctl, MosaicController) else ctl.names
     setup = f"{req.bottle}{ROBOT_CAP}"
     with open_session(req.transport) as session:
         capture = None
@@ -109,7 +118,7 @@ def run_request(req: RunRequest, *, loaded: BottleModel | None = None,
             capture = Capture(session, CaptureConfig(out=req.out, until_stop=True))
             capture.start()
         try:
-            node = RobotNode(session, RunSession(req.rig, setup), JOINT_NAMES, ctl.names_)
+            node = RobotNode(session, RunSession(req.rig, setup), JOINT_NAMES, names)
             with node, BottleWorld(WorldConfig(req.bottle, loose=req.loose,
                                                seed=req.seed)) as world:
                 result = run_bottle(world, ctl, cfg, bottle=req.bottle,
