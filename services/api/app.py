@@ -72,6 +72,7 @@ def service(request: Request) -> Service:
 
 # The error answers every route may give besides its own.
 ERRORS: dict[int | str, dict[str, Any]] = {
+    400: {"model": Problem, "description": "the body cannot be read (not UTF-8 JSON text)"},
     401: {"model": Problem, "description": "no or wrong bearer token (when the service has "
                                            "one)"},
     404: {"model": Problem, "description": "no such model, dataset, session or job"},
@@ -200,7 +201,10 @@ def create_app(config: ServiceConfig) -> FastAPI:
     app.add_exception_handler(WrongKind, _problem(409))
     app.add_exception_handler(TooManySessions, _problem(409))
     app.add_exception_handler(PbdlabError, _unprocessable)
+    # The token guards every route but /healthz, and the OpenAPI document says so only when
+    # the service has one: a schema that demands a header nobody checks would lie.
+    errors = ERRORS if config.token else {k: v for k, v in ERRORS.items() if k != 401}
     for router, guarded in ROUTERS:
-        deps = [Depends(require_token)] if guarded else []
-        app.include_router(router, dependencies=deps, responses=ERRORS if guarded else None)
+        deps = [Depends(require_token)] if guarded and config.token else []
+        app.include_router(router, dependencies=deps, responses=errors if guarded else None)
     return app

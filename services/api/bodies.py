@@ -66,20 +66,22 @@ class Pose(Strict):
         return self
 
 
-class PlanRequest(Strict):
-    """One starting pose (``pose``) or a batch (``poses``, 1 to 10,000); not both."""
+class PlanOne(Strict):
+    """One starting pose."""
 
     model_config = ConfigDict(json_schema_extra={"examples": [
         {"pose": {"x": 0.0, "y": -0.12, "z": 0.05, "qw": 1.0, "qx": 0.0, "qy": 0.0, "qz": 0.0}}]})
 
-    pose: Pose | None = None
-    poses: list[Pose] | None = Field(None, min_length=1, max_length=MAX_POSES)
+    pose: Pose
 
-    @model_validator(mode="after")
-    def _one_of(self) -> PlanRequest:
-        if (self.pose is None) == (self.poses is None):
-            raise ValueError("give either pose (one) or poses (a batch of 1 to 10000)")
-        return self
+
+class PlanBatch(Strict):
+    """A batch of starting poses, 1 to 10,000, planned in one pass."""
+
+    poses: list[Pose] = Field(min_length=1, max_length=MAX_POSES)
+
+
+PlanRequest = PlanOne | PlanBatch
 
 
 class PosePlan(BaseModel):
@@ -123,23 +125,28 @@ class CompoundObject(Strict):
     primitives: list[CompoundPrimitive] = Field(min_length=1, max_length=32)
 
 
-class CompoundPlanRequest(Strict):
-    """A compound object (``primitives`` placed in its frame), the primitive models by
-    primitive name, and the starting poses."""
-
+class CompoundBase(Strict):
     object: CompoundObject = Field(description="the compound object, as the JSON files "
                                                "pbdlab plan grasp --object reads")
     models: dict[str, Annotated[str, Field(pattern=NAME_PATTERN)]] = Field(
         description="primitive name → grasp model name in the registry",
         min_length=1, max_length=16)
-    pose: Pose | None = None
-    poses: list[Pose] | None = Field(None, min_length=1, max_length=MAX_POSES)
 
-    @model_validator(mode="after")
-    def _one_of(self) -> CompoundPlanRequest:
-        if (self.pose is None) == (self.poses is None):
-            raise ValueError("give either pose (one) or poses (a batch of 1 to 10000)")
-        return self
+
+class CompoundOne(CompoundBase):
+    """A compound object (``primitives`` placed in its frame), the primitive models by
+    primitive name, and one starting pose."""
+
+    pose: Pose
+
+
+class CompoundBatch(CompoundBase):
+    """As :class:`CompoundOne` with a batch of 1 to 10,000 poses."""
+
+    poses: list[Pose] = Field(min_length=1, max_length=MAX_POSES)
+
+
+CompoundPlanRequest = CompoundOne | CompoundBatch
 
 
 # --------------------------------------------------------------------------- bottle (ch. 4)

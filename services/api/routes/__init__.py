@@ -10,6 +10,7 @@ __all__ = ["ROUTERS"]
 
 ROUTERS: list[tuple[APIRouter, bool]] = [
     (health.router, False),
+    (health.guarded, True),
     (models.router, True),
     (grasp.router, True),
     (bottle.router, True),

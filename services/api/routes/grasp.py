@@ -11,7 +11,14 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import Response
 
 from services.api.app import service
-from services.api.bodies import CompoundPlanRequest, PlanAnswer, PlanRequest, Pose
+from services.api.bodies import (
+    CompoundOne,
+    CompoundPlanRequest,
+    PlanAnswer,
+    PlanOne,
+    PlanRequest,
+    Pose,
+)
 from services.api.routes._answer import answer
 from services.api.routes.models import ModelName
 
@@ -62,7 +69,7 @@ async def _planned(planner: Any, poses: list[Pose]) -> list[dict[str, Any]]:
                      "by GMR")
 async def plan(request: Request, body: PlanRequest, name: str = ModelName) -> Response:
     entry = service(request).registry.get(name, "grasp")
-    poses = [body.pose] if body.pose is not None else body.poses or []
+    poses = [body.pose] if isinstance(body, PlanOne) else body.poses
     plans = await _planned(entry.model.model, poses)
     return answer({"model": entry.name, "version": entry.version, "plans": plans})
 
@@ -78,7 +85,7 @@ async def plan_compound(request: Request, body: CompoundPlanRequest) -> Response
     planner = await run_in_threadpool(
         combine, body.object.model_dump(exclude_none=True),
         {prim: e.model.model for prim, e in models.items()})
-    poses = [body.pose] if body.pose is not None else body.poses or []
+    poses = [body.pose] if isinstance(body, CompoundOne) else body.poses
     plans = await _planned(planner, poses)
     return answer({"model": "+".join(sorted({e.name for e in models.values()})),
                    "version": "+".join(e.version or "" for e in models.values()),

@@ -4,13 +4,14 @@ from __future__ import annotations
 
 from typing import Any
 
-from fastapi import APIRouter, Depends, Request
+from fastapi import APIRouter, Request
 from fastapi.responses import Response
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 
-from services.api.app import ERRORS, require_token, service
+from services.api.app import service
 
-router = APIRouter(tags=["health"])
+router = APIRouter(tags=["health"])  # no token: a load balancer's liveness probe
+guarded = APIRouter(tags=["health"])
 
 
 @router.get("/healthz", summary="the process answers (no token needed)")
@@ -18,8 +19,7 @@ async def healthz() -> dict[str, str]:
     return {"status": "ok"}
 
 
-@router.get("/readyz", summary="the registry is loaded: models by state",
-            dependencies=[Depends(require_token)], responses={401: ERRORS[401]})
+@guarded.get("/readyz", summary="the registry is loaded: models by state")
 async def readyz(request: Request) -> dict[str, Any]:
     svc = service(request)
     entries = svc.registry.entries()
@@ -29,10 +29,9 @@ async def readyz(request: Request) -> dict[str, Any]:
             "jobs": svc.jobs is not None}
 
 
-@router.get("/metrics", summary="Prometheus text format: latency per route, sessions, jobs",
-            dependencies=[Depends(require_token)], responses={
-                401: ERRORS[401], 200: {"content": {CONTENT_TYPE_LATEST: {}},
-                                        "description": "Prometheus exposition format"}},
-            response_class=Response)
+@guarded.get("/metrics", summary="Prometheus text format: latency per route, sessions, jobs",
+             responses={200: {"content": {CONTENT_TYPE_LATEST: {}},
+                              "description": "Prometheus exposition format"}},
+             response_class=Response)
 async def metrics(request: Request) -> Response:
     return Response(generate_latest(service(request).metrics), media_type=CONTENT_TYPE_LATEST)
