@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Annotated, Any
 
 from fastapi import Depends, FastAPI, Request
-from fastapi.exceptions import HTTPException
+from fastapi.exceptions import HTTPException, RequestValidationError
 from fastapi.responses import JSONResponse
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from prometheus_client import CollectorRegistry, Histogram
@@ -101,6 +101,15 @@ def _problem(status: int) -> Any:
     async def handler(request: Request, exc: Exception) -> JSONResponse:
         return JSONResponse({"detail": str(exc)}, status_code=status)
     return handler
+
+
+async def _invalid(request: Request, exc: Exception) -> JSONResponse:
+    """FastAPI's 422 without the offending input: it may hold NaN (which JSON cannot carry)
+    or ten thousand poses; the path and the message say what was wrong."""
+    assert isinstance(exc, RequestValidationError)
+    return JSONResponse({"detail": [{"loc": list(e.get("loc", ())), "msg": str(e.get("msg")),
+                                     "type": str(e.get("type"))} for e in exc.errors()]},
+                        status_code=422)
 
 
 async def _unprocessable(request: Request, exc: Exception) -> JSONResponse:
@@ -201,6 +210,7 @@ def create_app(config: ServiceConfig) -> FastAPI:
     app.add_exception_handler(WrongKind, _problem(409))
     app.add_exception_handler(TooManySessions, _problem(409))
     app.add_exception_handler(PbdlabError, _unprocessable)
+    app.add_exception_handler(RequestValidationError, _invalid)
     # The token guards every route but /healthz, and the OpenAPI document says so only when
     # the service has one: a schema that demands a header nobody checks would lie.
     errors = ERRORS if config.token else {k: v for k, v in ERRORS.items() if k != 401}

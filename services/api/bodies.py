@@ -213,6 +213,183 @@ class SessionAnswer(BaseModel):
     idle_timeout_s: float
 
 
+# ---------------------------------------------------------------------------- boxes (ch. 5)
+
+MAX_MOTION_ROWS = 20_000  # rows of arm angles in one recognize request
+MAX_MIX = 16  # primitives named in one mixture
+# The columns of a motion, in order: learning.arm_angles.ANGLE_NAMES (tests check), named
+# here so this module needs pydantic alone.
+ANGLES = ("l_shoulder_yaw", "l_shoulder_pitch", "l_upper_arm_roll", "l_elbow",
+          "r_shoulder_yaw", "r_shoulder_pitch", "r_upper_arm_roll", "r_elbow")
+
+PrimitiveName = Annotated[str, Field(min_length=1, max_length=64,
+                                     description="a primitive of the model (GET "
+                                                 "/v1/models/{name} lists them)")]
+Coefficient = Annotated[float, Bounded(-5.0, 5.0, "mixing coefficient c, 1 (dimensionless); "
+                                                  "negative only with extrapolate")]
+Mixture = dict[PrimitiveName, Coefficient]
+Seed = Annotated[int, Field(ge=0, le=2**32 - 1, description="sampling seed: the same seed, "
+                                                            "model and mixture give the same "
+                                                            "motion")]
+ArmAngle = Annotated[float, Bounded(-4 * math.pi, 4 * math.pi, "arm angle, rad")]
+_MIX_FIELD = ("{primitive: c}; primitives not named get 0; the coefficients sum to 1 (±1e-6) "
+              "and are ≥ 0 unless extrapolate (Eqs. 5.5–5.11)")
+
+
+class GenerateRequest(Strict):
+    """A mixture of proto-symbols to generate a motion from (Eqs. 5.5–5.12)."""
+
+    model_config = ConfigDict(json_schema_extra={"examples": [
+        {"mix": {"small": 0.3, "big": 0.7}, "seed": 0},
+        {"mix": {"small": 1.2, "big": -0.2}, "extrapolate": True}]})
+
+    mix: Mixture = Field(min_length=1, max_length=MAX_MIX, description=_MIX_FIELD)
+    extrapolate: bool = Field(False, description="allow negative coefficients: the motion lies "
+                                                 "outside the demonstrations, its feasibility "
+                                                 "is not guaranteed (§5.2.3)")
+    seed: Seed = 0
+
+
+class MotionAnswer(BaseModel):
+    """A generated motion: the 8 arm angles, rad, one row per frame at ``rate_hz``."""
+
+    model_config = ConfigDict(json_schema_extra={"examples": [
+        {"model": "boxes", "version": "3f…", "coefficients": {"big": 0.7, "high": 0.0,
+                                                              "low": 0.0, "small": 0.3},
+         "extrapolated": False, "frames": 107, "duration_s": 3.5333, "rate_hz": 30.0,
+         "angles": list(ANGLES), "t_s": [0.0, 0.0333], "motion": [[0.0] * 8, [0.01] * 8]}]})
+
+    model: str
+    version: str
+    coefficients: dict[str, float] = Field(description="the mixture over every primitive")
+    extrapolated: bool = Field(description="some coefficient is negative")
+    frames: int
+    duration_s: float = Field(description="time of the last frame, s")
+    rate_hz: float = Field(description="the model's frame rate, Hz")
+    angles: list[str] = Field(description="the columns of motion, in order")
+    t_s: list[float] = Field(description="time of each frame, s")
+    motion: list[list[float]] = Field(description="one row of 8 arm angles, rad, per frame")
+
+
+class RecognizeRequest(Strict):
+    """An unseen motion as rows of the 8 arm angles (rad, in the order of ``angles`` in a
+    generate answer) sampled uniformly at ``rate_hz``; resampled to the model's rate,
+    filtered and trimmed as a recording is (§5.3). At most 120 s of motion."""
+
+    model_config = ConfigDict(json_schema_extra={"examples": [
+        {"angles": [[0.0, 0.1, 0.0, 0.2, 0.0, 0.1, 0.0, 0.2]] * 2, "rate_hz": 30.0}]})
+
+    angles: list[Annotated[list[ArmAngle], Field(min_length=8, max_length=8)]] = Field(
+        min_length=2, max_length=MAX_MOTION_ROWS,
+        description="rows of " + ", ".join(ANGLES) + ", rad")
+    rate_hz: float = Bounded(1.0, 1000.0, "rate of the rows, Hz")
+
+
+class RecognizeAnswer(BaseModel):
+    model_config = ConfigDict(json_schema_extra={"examples": [
+        {"model": "boxes", "version": "3f…", "recognized": "grasp small box",
+         "point": [0.1, -0.2, 0.0], "distances": {"grasp small box": 0.05,
+                                                  "grasp big box": 0.9},
+         "frames": 104, "setup": "box_small", "source": "recording"}]})
+
+    model: str
+    version: str
+    recognized: str = Field(description="label of the nearest proto-symbol (§5.2.2)")
+    point: list[float] = Field(description="the motion's place in the proto-symbol space")
+    distances: dict[str, float] = Field(description="distance to each proto-symbol, by label")
+    frames: int = Field(description="frames of movement the HMM was fitted to, at the "
+                                    "model's rate")
+    setup: str | None = Field(description="the recording's setup, from its metadata")
+    source: Literal["angles", "recording"]
+
+
+class CommandRequest(Strict):
+    """A mixture being corrected and a sentence of the command grammar (§5.2.4)."""
+
+    model_config = ConfigDict(json_schema_extra={"examples": [
+        {"mix": {"low": 1.0}, "sentence": "not high enough, go higher to grasp"}]})
+
+    mix: Mixture = Field(min_length=1, max_length=MAX_MIX, description=_MIX_FIELD)
+    sentence: str = Field(min_length=1, max_length=500,
+                          description="the command, e.g. \"not high enough, go higher to "
+                                      "grasp\" (the grammar is in the route's description)")
+    seed: Seed = 0
+
+
+class CommandAnswer(MotionAnswer):
+    """The corrected mixture and its generated motion."""
+
+    model_config = ConfigDict(json_schema_extra={"examples": [
+        {"model": "boxes", "version": "3f…", "from": {"big": 0.0, "high": 0.0, "low": 1.0,
+                                                      "small": 0.0},
+         "command": "not high enough, go higher to grasp", "target": "high", "step": 0.25,
+         "to": {"big": 0.0, "high": 0.25, "low": 0.75, "small": 0.0},
+         "coefficients": {"big": 0.0, "high": 0.25, "low": 0.75, "small": 0.0},
+         "extrapolated": False, "frames": 98, "duration_s": 3.2333, "rate_hz": 30.0,
+         "angles": list(ANGLES), "t_s": [0.0], "motion": [[0.0] * 8]}]})
+
+    start: dict[str, float] = Field(alias="from", description="the mixture corrected")
+    command: str
+    target: str = Field(description="the primitive the words move towards")
+    step: float = Field(description="α of c' = (1 − α)·c + α·e_target")
+    to: dict[str, float] = Field(description="the corrected mixture")
+
+
+class CoefficientRequest(Strict):
+    """A wanted effect and the effects table to read it from (§5.2.5): inline as CSV, or the
+    one kept in the model folder (``kind``)."""
+
+    model_config = ConfigDict(json_schema_extra={"examples": [
+        {"target": 30.0, "effects_csv": "small,big,effect\n1,0,25\n0.8,0.2,28\n0.5,0.5,35\n"
+                                        "0.2,0.8,39\n0,1,43\n"},
+        {"target": 30.0, "kind": "size"}]})
+
+    target: float = Bounded(-10_000.0, 10_000.0, "the wanted effect, cm: box length between "
+                                                 "the hands (size) or box centre height "
+                                                 "above the ground (height)")
+    effects_csv: str | None = Field(None, min_length=1, max_length=65_536,
+                                    description="an effects table: header 'a,b,effect' (two "
+                                                "primitives), one row 'c_a,c_b,effect cm' "
+                                                "per mixture; an empty effect where nothing "
+                                                "was lifted")
+    kind: Literal["size", "height"] | None = Field(
+        None, description="use the table pbdlab boxes effects kept in the model folder, "
+                          "effects/size.csv or effects/height.csv")
+    extrapolate: bool = Field(False, description="allow a target outside the measured range "
+                                                 "(coefficients outside [0, 1], a warning)")
+
+    @model_validator(mode="after")
+    def _one_table(self) -> CoefficientRequest:
+        if (self.effects_csv is None) == (self.kind is None):
+            raise ValueError("give either effects_csv (a table inline) or kind (size or "
+                             "height: the table kept in the model folder)")
+        return self
+
+
+class Regression(BaseModel):
+    intercept: float = Field(description="effect at c_a = 0, cm")
+    slope: float = Field(description="cm per unit of c_a")
+    r2: float
+    n: int = Field(description="mixtures with a measured effect")
+
+
+class CoefficientAnswer(BaseModel):
+    model_config = ConfigDict(json_schema_extra={"examples": [
+        {"model": "boxes", "version": "3f…", "target": 30.0, "table": "inline",
+         "coefficients": {"small": 0.72, "big": 0.28},
+         "regression": {"intercept": 43.4, "slope": -18.6, "r2": 0.99, "n": 5},
+         "extrapolated": False, "warnings": []}]})
+
+    model: str
+    version: str
+    target: float = Field(description="the wanted effect, cm")
+    table: str = Field(description="inline, or the kept table's path in the model folder")
+    coefficients: dict[str, float] = Field(description="{a: c, b: 1 − c} for the target")
+    regression: Regression = Field(description="effect = intercept + slope · c_a")
+    extrapolated: bool = Field(description="the target is outside the measured range")
+    warnings: list[str]
+
+
 # ---------------------------------------------------------------------------- jobs
 
 JobState = Literal["queued", "running", "done", "failed", "cancelled"]

@@ -152,6 +152,58 @@ class Client:
 
     # ------------------------------------------------------------------ boxes (ch. 5)
 
+    def generate(self, model: str, mix: dict[str, float], *, extrapolate: bool = False,
+                 seed: int = 0) -> dict[str, Any]:
+        """The motion for ``mix`` ({primitive: c}): ``motion`` rows of the 8 arm angles,
+        rad, ``t_s`` s, ``rate_hz``, the full ``coefficients``."""
+        return dict(self.call("POST", f"/v1/models/{model}/generate",
+                              json=self._generate_body(mix, extrapolate, seed)))
+
+    def generate_csv(self, model: str, mix: dict[str, float], *, extrapolate: bool = False,
+                     seed: int = 0) -> str:
+        """:meth:`generate` as CSV: ``t_s`` then the 8 arm angles, rad."""
+        return self.request("POST", f"/v1/models/{model}/generate",
+                            json=self._generate_body(mix, extrapolate, seed),
+                            headers={"Accept": "text/csv"}).text
+
+    @staticmethod
+    def _generate_body(mix: dict[str, float], extrapolate: bool, seed: int) -> dict[str, Any]:
+        return {"mix": {str(k): float(v) for k, v in mix.items()},
+                "extrapolate": bool(extrapolate), "seed": int(seed)}
+
+    def recognize(self, model: str, angles: Any, rate_hz: float) -> dict[str, Any]:
+        """Name a motion given as rows (n, 8) of arm angles, rad, sampled at ``rate_hz``."""
+        rows = np.asarray(angles, dtype=float).tolist()
+        return dict(self.call("POST", f"/v1/models/{model}/recognize",
+                              json={"angles": rows, "rate_hz": float(rate_hz)}))
+
+    def recognize_recording(self, model: str, path: Path) -> dict[str, Any]:
+        """Name the motion in a raw MCAP recording (uploaded whole; at most 32 MiB)."""
+        try:
+            data = Path(path).read_bytes()
+        except OSError as exc:
+            raise ApiError(f"{path}: cannot read ({exc.strerror})") from None
+        return dict(self.call("POST", f"/v1/models/{model}/recognize", content=data,
+                              headers={"Content-Type": "application/octet-stream"}))
+
+    def command(self, model: str, mix: dict[str, float], sentence: str,
+                seed: int = 0) -> dict[str, Any]:
+        """Correct ``mix`` by ``sentence`` (e.g. "go higher"); the new mixture's motion."""
+        body = {"mix": {str(k): float(v) for k, v in mix.items()}, "sentence": sentence,
+                "seed": int(seed)}
+        return dict(self.call("POST", f"/v1/models/{model}/command", json=body))
+
+    def coefficient(self, model: str, target: float, *, effects_csv: str | None = None,
+                    kind: str | None = None, extrapolate: bool = False) -> dict[str, Any]:
+        """The mixture whose effect is ``target``, cm, from an effects table given inline
+        (``effects_csv``) or kept in the model folder (``kind``: size or height)."""
+        body: dict[str, Any] = {"target": float(target), "extrapolate": extrapolate}
+        if effects_csv is not None:
+            body["effects_csv"] = effects_csv
+        if kind is not None:
+            body["kind"] = kind
+        return dict(self.call("POST", f"/v1/models/{model}/coefficient", json=body))
+
     # ------------------------------------------------------------------ training jobs
 
 

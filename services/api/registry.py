@@ -156,9 +156,9 @@ class Registry:
         if entry is None:
             raise NotFound(f"model {name!r}: not in the registry (GET /v1/models lists them; "
                            f"POST /v1/models/reload rescans {self.root})")
+        if ready and entry.error is not None:
+            raise WrongKind(f"model {name!r} does not load: {entry.error}")
         if kind is not None and entry.kind != kind:
             raise WrongKind(f"model {name!r} is a {entry.kind} model; this route takes a "
                             f"{kind} model")
-        if ready and entry.error is not None:
-            raise WrongKind(f"model {name!r} does not load: {entry.error}")
         return entry

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
-from services.api.routes import bottle, grasp, health, models
+from services.api.routes import bottle, boxes, grasp, health, models
 
 __all__ = ["ROUTERS"]
 
@@ -14,4 +14,5 @@ ROUTERS: list[tuple[APIRouter, bool]] = [
     (models.router, True),
     (grasp.router, True),
     (bottle.router, True),
+    (boxes.router, True),
 ]
