@@ -121,7 +121,7 @@ BAD_BODIES = [
     ({"pose": {**POSE_JSON, "x": "0.1"}}, "pose.x"),  # a string is not a number
     ({"pose": {**POSE_JSON, "qw": True}}, "pose.qw"),  # a boolean is not a number
     ({"pose": {**POSE_JSON, "x": 11.0}}, "pose.x"),  # out of bounds
-    ({"pose": {**POSE_JSON, "qw": 0.0}}, "norm below 1e-9"),  # no orientation
+    ({"pose": {**POSE_JSON, "qw": 0.0}}, "pose.no orientation"),
     ({"pose": {**POSE_JSON, "w": 1.0}}, "pose.w"),  # unknown field
     ({"pose": POSE_JSON, "poses": [POSE_JSON]}, "poses"),  # both
     ({"poses": []}, "poses"),

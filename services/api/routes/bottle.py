@@ -9,10 +9,11 @@ from fastapi.responses import Response
 
 from services.api.app import service
 from services.api.bodies import SessionAnswer, SessionSettings, StepAnswer, StepRequest
-from services.api.routes._answer import answer
+from services.api.routes._answer import JsonRoute, answer
 from services.api.routes.models import ModelName
 
-router = APIRouter(prefix="/v1/models/{name}/sessions", tags=["bottle"])
+router = APIRouter(prefix="/v1/models/{name}/sessions", tags=["bottle"],
+                   route_class=JsonRoute)
 
 SessionId = PathParam(pattern=r"^[0-9a-f]{32}$", description="the id POST …/sessions gave",
                       examples=["0123456789abcdef0123456789abcdef"])

@@ -3,15 +3,20 @@ primitives: one pose or a batch of up to 10,000 per request."""
 
 from __future__ import annotations
 
+import operator
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
 from fastapi import APIRouter, Request
 from fastapi.concurrency import run_in_threadpool
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import Response
 
 from services.api.app import service
 from services.api.bodies import (
+    MIN_QUAT_NORM,
+    POSE_KEYS,
     CompoundOne,
     CompoundPlanRequest,
     PlanAnswer,
@@ -19,45 +24,68 @@ from services.api.bodies import (
     PlanRequest,
     Pose,
 )
-from services.api.routes._answer import answer
+from services.api.routes._answer import JsonRoute, answer
 from services.api.routes.models import ModelName
 
-router = APIRouter(tags=["grasp"])
+router = APIRouter(tags=["grasp"], route_class=JsonRoute)
 
 FINGERS = ("spread", "flex1", "flex2", "flex3")
 INLINE = 256  # larger batches are planned off the event loop
 
 
-def _rows(poses: list[Pose]) -> np.ndarray:
-    """(n, 7) x, y, z, qw, qx, qy, qz with the quaternions normalised."""
-    P = np.array([(p.x, p.y, p.z, p.qw, p.qx, p.qy, p.qz) for p in poses], dtype=float)
-    P[:, 3:] /= np.linalg.norm(P[:, 3:], axis=1, keepdims=True)
+def _rows(poses: list[Pose], field: str) -> np.ndarray:
+    """(n, 7) x, y, z, qw, qx, qy, qz with the quaternions normalised; a quaternion without
+    orientation is a 422 naming its pose (checked here at once, not per pose: a Python
+    validator per pose doubled a 10,000-pose batch's validation)."""
+    get = operator.itemgetter(*POSE_KEYS)
+    P = np.array([get(p) for p in poses], dtype=float).reshape(-1, 7)
+    norm = np.linalg.norm(P[:, 3:], axis=1)
+    bad = np.flatnonzero(norm < MIN_QUAT_NORM)
+    if len(bad):
+        loc = ("body", field) if field == "pose" else ("body", field, int(bad[0]))
+        raise RequestValidationError([{
+            "loc": loc, "type": "value_error",
+            "msg": f"quaternion (qw, qx, qy, qz) has norm {norm[bad[0]]:.1e}, below "
+                   f"{MIN_QUAT_NORM:g}: no orientation"}])
+    P[:, 3:] /= norm[:, None]
     return P
 
 
 def _plans(planner: Any, P: np.ndarray) -> list[dict[str, Any]]:
-    """§3.2.3 in one pass over the rows; per pose the answer's fields."""
+    """§3.2.3 in one pass over the rows (one pose: ``plan``, no batch overhead); per pose
+    the answer's fields, as dict literals (the fastest way to build them in Python)."""
     from learning.grasp import pose_to_q
 
-    plans = planner.plan_batch(pose_to_q(P[:, :3], P[:, 3:]))
+    Q = pose_to_q(P[:, :3], P[:, 3:])
+    if len(Q) == 1:
+        one = planner.plan(Q[0])
+        plans: Any = SimpleNamespace(
+            position=one.position[None], quaternion_wxyz=one.quaternion_wxyz[None],
+            theta=one.theta[None], component=np.array([one.component]),
+            membership=np.array([one.membership]), projected=np.array([one.projected]),
+            mahalanobis=np.array([one.mahalanobis]))
+        if hasattr(one, "primitive"):
+            plans.primitive, plans.feasible = np.array([one.primitive]), np.array([one.feasible])
+    else:
+        plans = planner.plan_batch(Q)
     poses = np.column_stack([plans.position, plans.quaternion_wxyz]).tolist()
-    theta = plans.theta.tolist()
     names = FINGERS[: plans.theta.shape[1]]
-    extra: list[dict[str, Any]] = [{}] * len(P)
+    fingers = [dict(zip(names, t, strict=True)) for t in plans.theta.tolist()]
+    out = [{"pose": {"x": p[0], "y": p[1], "z": p[2], "qw": p[3], "qx": p[4], "qy": p[5],
+                     "qz": p[6]},
+            "fingers": f, "component": k, "membership": m, "projected": j, "mahalanobis": d}
+           for p, f, k, m, j, d in zip(poses, fingers, plans.component.tolist(),
+                                       plans.membership.tolist(), plans.projected.tolist(),
+                                       plans.mahalanobis.tolist(), strict=True)]
     if hasattr(plans, "primitive"):
-        extra = [{"primitive": k, "feasible": f} for k, f in
-                 zip(plans.primitive.tolist(), plans.feasible.tolist(), strict=True)]
-    return [{"pose": dict(zip(("x", "y", "z", "qw", "qx", "qy", "qz"), p, strict=True)),
-             "fingers": dict(zip(names, t, strict=True)), "component": k, "membership": m,
-             "projected": j, "mahalanobis": d, **e}
-            for p, t, k, m, j, d, e in zip(poses, theta, plans.component.tolist(),
-                                           plans.membership.tolist(),
-                                           plans.projected.tolist(),
-                                           plans.mahalanobis.tolist(), extra, strict=True)]
+        for row, k, f in zip(out, plans.primitive.tolist(), plans.feasible.tolist(),
+                             strict=True):
+            row["primitive"], row["feasible"] = k, f
+    return out
 
 
-async def _planned(planner: Any, poses: list[Pose]) -> list[dict[str, Any]]:
-    P = _rows(poses)
+async def _planned(planner: Any, poses: list[Pose], field: str) -> list[dict[str, Any]]:
+    P = _rows(poses, field)
     if len(P) > INLINE:
         return await run_in_threadpool(_plans, planner, P)
     return _plans(planner, P)
@@ -69,8 +97,9 @@ async def _planned(planner: Any, poses: list[Pose]) -> list[dict[str, Any]]:
                      "by GMR")
 async def plan(request: Request, body: PlanRequest, name: str = ModelName) -> Response:
     entry = service(request).registry.get(name, "grasp")
+    one = isinstance(body, PlanOne)
     poses = [body.pose] if isinstance(body, PlanOne) else body.poses
-    plans = await _planned(entry.model.model, poses)
+    plans = await _planned(entry.model.model, poses, "pose" if one else "poses")
     return answer({"model": entry.name, "version": entry.version, "plans": plans})
 
 
@@ -85,8 +114,9 @@ async def plan_compound(request: Request, body: CompoundPlanRequest) -> Response
     planner = await run_in_threadpool(
         combine, body.object.model_dump(exclude_none=True),
         {prim: e.model.model for prim, e in models.items()})
+    one = isinstance(body, CompoundOne)
     poses = [body.pose] if isinstance(body, CompoundOne) else body.poses
-    plans = await _planned(planner, poses)
+    plans = await _planned(planner, poses, "pose" if one else "poses")
     return answer({"model": "+".join(sorted({e.name for e in models.values()})),
                    "version": "+".join(e.version or "" for e in models.values()),
                    "plans": plans})

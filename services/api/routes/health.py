@@ -9,9 +9,11 @@ from fastapi.responses import Response
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 
 from services.api.app import service
+from services.api.routes._answer import JsonRoute
 
-router = APIRouter(tags=["health"])  # no token: a load balancer's liveness probe
-guarded = APIRouter(tags=["health"])
+# no token on this one: a load balancer's liveness probe
+router = APIRouter(tags=["health"], route_class=JsonRoute)
+guarded = APIRouter(tags=["health"], route_class=JsonRoute)
 
 
 @router.get("/healthz", summary="the process answers (no token needed)")

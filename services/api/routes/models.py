@@ -9,8 +9,9 @@ from fastapi.concurrency import run_in_threadpool
 
 from services.api.app import service
 from services.api.bodies import NAME_PATTERN
+from services.api.routes._answer import JsonRoute
 
-router = APIRouter(prefix="/v1/models", tags=["models"])
+router = APIRouter(prefix="/v1/models", tags=["models"], route_class=JsonRoute)
 
 ModelName = Path(pattern=NAME_PATTERN, description="the model folder's name under --models",
                  examples=["cylinder1"])
