@@ -222,7 +222,7 @@ def test_demo_records_learns_and_opens_a_novel_bottle(tmp_path):
     # the second half: a reduced dataset learnt, and a bottle no demonstration used opened
     assert "REDUCED dataset" in res.stdout and "3 clusters" in res.stdout
     assert "b6: the cap came off" in res.stdout
-    assert (tmp_path / "model" / "manifest.json").exists()
+    assert (tmp_path / "models" / "bottle" / "manifest.json").exists()
     assert (tmp_path / "robot_b6.rrd").stat().st_size > 10_000
     # grasps planned and executed for a familiar and a novel object, small models said so
     assert "SMALL models trained now" in res.stdout

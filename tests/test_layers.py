@@ -57,7 +57,8 @@ RULES = [
     ("services/sensors", ("services.app", "services.cli", "bench")),
     ("services/trainer", ("services.app", "services.cli", "services.controller", "bench")),
     ("services/controller", ("services.app", "services.cli", "bench")),
-    ("services/app", ("services.cli", "bench")),
+    ("services/app", ("services.cli", "services.api", "bench")),
+    ("services/api", ("services.cli", "bench")),
 ]
 
 
@@ -73,3 +74,13 @@ def test_each_layer_imports_only_what_the_architecture_allows(folder, forbidden)
            for line, module in _imported_modules(ast.parse(p.read_text(), filename=str(p)))
            if _breaks(module, forbidden)]
     assert not bad, f"{folder}/ imports what docs/architecture.md rules out: " + "; ".join(bad)
+
+
+def test_the_client_imports_nothing_of_the_server() -> None:
+    """A robot-side program imports the client without FastAPI, uvicorn or the app."""
+    path = REPO / "services" / "api" / "client.py"
+    modules = [m for _, m in _imported_modules(ast.parse(path.read_text()))]
+    allowed = ("learning", "services.controller", "httpx", "numpy")
+    ours = [m for m in modules if m.split(".")[0] in ("services", "learning", "recorder",
+                                                      "fastapi", "uvicorn", "starlette")]
+    assert ours and all(any(m == a or m.startswith(a + ".") for a in allowed) for m in ours), ours

@@ -18,15 +18,17 @@ import numpy as np
 from learning.errors import PbdlabError
 from services.app.progress import Progress, silent
 
-__all__ = ["BOTTLE_TRIALS", "BoxStep", "BottleStep", "DemonstrationStep", "GRASP_CANDIDATES",
-           "GRASP_POSES", "GRASP_SIGMA", "GraspStep", "boxes_step", "bottle_step",
-           "demonstration_step", "grasp_step"]
+__all__ = ["BOTTLE_TRIALS", "DATA", "MODELS", "BoxStep", "BottleStep", "DemonstrationStep",
+           "GRASP_CANDIDATES", "GRASP_POSES", "GRASP_SIGMA", "GraspStep", "boxes_step",
+           "bottle_step", "demonstration_step", "grasp_step"]
 
 BOTTLE_TRIALS = 2  # trials per setup of Table 4.1 (the thesis and the README use 3)
 GRASP_POSES = 10  # starting poses planned and executed per object
 GRASP_CANDIDATES = 3000  # lattice poses per object for the demo's small models
 GRASP_SIGMA = 0.25  # the cut-off that planned best in the README's sweep (thesis: 1)
 BOX_TRIALS = 5  # demonstrations per primitive, as the thesis
+MODELS = "models"  # OUT/models: every model folder the demo trains, as pbdlab serve reads
+DATA = "data"  # OUT/data: the grasp dataset the demo's training job reads
 
 
 @dataclass(frozen=True)
@@ -107,7 +109,7 @@ def bottle_step(out: Path, seed: int, progress: Progress = silent,
     from services.app.collect import CollectConfig, collect_dataset
     from services.transport import TransportConfig, free_loopback_endpoint
 
-    raw, aligned, model = out / "training", out / "training-aligned", out / "model"
+    raw, aligned, model = out / "training", out / "training-aligned", out / MODELS / "bottle"
     collected = collect_dataset(CollectConfig(out=raw, trials=BOTTLE_TRIALS, speed=0.0,
                                               seed=seed))
     if not collected.ok:
@@ -138,22 +140,36 @@ class GraspStep:
     outcomes: list[GraspOutcome]
 
 
-def _small_grasp_model(spec: Any, seed: int) -> tuple[Any, str]:
+def _small_grasp_model(spec: Any, seed: int, out: Path | None = None, name: str = ""
+                       ) -> tuple[Any, str]:
+    """A small grasp model of ``spec``; with ``out``, also written as OUT/models/NAME (and
+    its dataset as OUT/data/NAME.grasps), so the service can serve it and train on it."""
     from learning.grasp import GraspModel
-    from services.sim.grasp.data import generate
+    from services.sim.grasp.data import generate, write_dataset
+    from services.trainer.artifact import file_sha256
+    from services.trainer.grasp import fit_grasp, load_grasp_model
 
     ds = generate(spec, GRASP_CANDIDATES, seed=seed, jobs=2)
     if ds.n_kept < 20:
         return None, (f"{ds.n_kept} force-closure grasps of {GRASP_CANDIDATES}, too few for "
                       f"a model")
     k = min(20, ds.n_kept // 10)
-    model = GraspModel(k, sigma=GRASP_SIGMA, random_state=seed).fit(ds.features())
+    if out is None:
+        model = GraspModel(k, sigma=GRASP_SIGMA, random_state=seed).fit(ds.features())
+    else:
+        folder, data = out / MODELS / name, out / DATA / f"{name}.grasps"
+        write_dataset(data, ds)
+        arrays = data / "arrays.npz"
+        fit_grasp(ds, [{"file": str(arrays), "sha256": file_sha256(arrays)}], seed=seed,
+                  n_components=k, sigma=GRASP_SIGMA).write(folder)
+        model = load_grasp_model(folder).model
     return model, f"{ds.n_kept} force-closure grasps in {ds.elapsed_s:.0f} s, {k} Gaussians"
 
 
-def grasp_step(seed: int, progress: Progress = silent) -> GraspStep:
+def grasp_step(seed: int, progress: Progress = silent, out: Path | None = None) -> GraspStep:
     """Small grasp models trained now; grasps planned and executed on the familiar cylinder
-    and on the novel spray flask built from its box primitives with no retraining."""
+    and on the novel spray flask built from its box primitives with no retraining. With
+    ``out`` the cylinder's model is written to OUT/models too."""
     from learning.compound_grasp import CompoundGraspModel
     from learning.superquadric import parse_compound
     from services.sim.grasp.catalogue import FAMILIAR, PRIMITIVES, compound_path
@@ -161,7 +177,7 @@ def grasp_step(seed: int, progress: Progress = silent) -> GraspStep:
     from services.sim.grasp.world import compound_spec
 
     outcomes = []
-    cylinder, note = _small_grasp_model(FAMILIAR["cylinder"], seed)
+    cylinder, note = _small_grasp_model(FAMILIAR["cylinder"], seed, out, "cylinder")
     progress(f"familiar cylinder (4 × 15 cm): {note}")
     row = (bench_plans(FAMILIAR["cylinder"], cylinder, GRASP_POSES, seed=seed, jobs=2)
            if cylinder is not None else None)
@@ -204,7 +220,7 @@ def boxes_step(out: Path, seed: int, progress: Progress = silent) -> BoxStep:
     from services.app.store import DEFAULT_STORE
     from services.trainer.boxes import train_boxes
 
-    raw, model_dir = out / "boxes", out / "boxes-model"
+    raw, model_dir = out / "boxes", out / MODELS / "boxes"
     got = collect_dataset(CollectConfig(out=raw, setups=("box_small", "box_big"),
                                         trials=BOX_TRIALS, speed=0.0, seed=seed))
     if not got.ok:
