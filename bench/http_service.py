@@ -204,7 +204,7 @@ def in_process(models: Path, grasp: str, bottle: str, states: np.ndarray,
     from pydantic import TypeAdapter
 
     from learning.grasp import pose_to_q
-    from services.api.bodies import PlanRequest
+    from services.api.bodies import PlanOne, PlanRequest
     from services.api.routes._answer import answer
     from services.api.routes.grasp import _plans, _rows
     from services.controller.bottle import RunConfig, TurnStepper
@@ -221,9 +221,9 @@ def in_process(models: Path, grasp: str, bottle: str, states: np.ndarray,
         s, tau, grip = states[i % len(states)]
         if i % len(states) == 0:
             stepper.begin()
-        t0 = time.perf_counter_ns()
+        ns = time.perf_counter_ns()
         stepper.step(float(s), float(tau), float(grip))
-        step_us.append((time.perf_counter_ns() - t0) / 1e3)
+        step_us.append((time.perf_counter_ns() - ns) / 1e3)
     out["step_in_process_us"] = {"p50": float(np.percentile(step_us, 50)),
                                  "p99": float(np.percentile(step_us, 99))}
 
@@ -235,16 +235,16 @@ def in_process(models: Path, grasp: str, bottle: str, states: np.ndarray,
         gm.plan(q)
     t = []
     for q in Q[:3000]:
-        t0 = time.perf_counter_ns()
+        ns = time.perf_counter_ns()
         gm.plan(q)
-        t.append((time.perf_counter_ns() - t0) / 1e3)
+        t.append((time.perf_counter_ns() - ns) / 1e3)
     out["plan_in_process_us"] = float(np.median(t))
     gm.plan_batch(Q[:BATCH])
     tb = []
     for _ in range(5):
-        t0 = time.perf_counter()
+        start = time.perf_counter()
         gm.plan_batch(Q[:BATCH])
-        tb.append(time.perf_counter() - t0)
+        tb.append(time.perf_counter() - start)
     out["batch_in_process_plans_s"] = BATCH / float(np.median(tb))
 
     # the route's stages: parse + validate, rows, model + answer fields, serialise
@@ -260,8 +260,10 @@ def in_process(models: Path, grasp: str, bottle: str, states: np.ndarray,
             t0 = time.perf_counter()
             req = adapter.validate_python(orjson.loads(raw))  # as JsonRoute parses
             t1 = time.perf_counter()
-            one = hasattr(req, "pose")
-            rows = _rows([req.pose] if one else req.poses, "pose" if one else "poses")
+            if isinstance(req, PlanOne):
+                rows = _rows([req.pose], "pose")
+            else:
+                rows = _rows(req.poses, "poses")
             plans = _plans(gm, rows)
             t2 = time.perf_counter()
             answer({"model": grasp, "version": "", "plans": plans})

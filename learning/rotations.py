@@ -21,6 +21,7 @@ __all__ = [
     "o6_to_quat",
     "quat_to_matrix",
     "quat_to_o6",
+    "quat_to_o6_one",
     "rot_x",
     "rot_y",
     "rot_z",
@@ -82,6 +83,13 @@ def quat_to_o6(q_wxyz: Any) -> np.ndarray:
     """
     r = quat_to_matrix(q_wxyz)
     return np.concatenate([r[..., :, 0], r[..., :, 1]], axis=-1)
+
+
+def quat_to_o6_one(w: float, x: float, y: float, z: float) -> list[float]:
+    """:func:`quat_to_o6` of one unit quaternion in plain floats: ~1 µs against numpy's
+    ~30 µs of per-call overhead on a (4,) array, which a single HTTP plan paid."""
+    return [1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y),
+            2 * (x * y - w * z), 1 - 2 * (x * x + z * z), 2 * (y * z + w * x)]
 
 
 def o6_to_matrix(o6: Any) -> np.ndarray:

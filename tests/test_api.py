@@ -266,3 +266,18 @@ def test_off_loopback_the_server_needs_a_token(procs: Procs, served: Served,
     res = run_cli("plan", "grasp", "--api", url, "--token-file", str(token), "--model",
                   "sphere", "--pose", "0,-0.12,0.05,1,0,0,0")
     assert res.returncode == 0, res.stderr
+
+
+def test_the_demo_step_calls_each_route_family_and_stops_the_service(
+        served: Served, tmp_path: Path) -> None:
+    from services.api.demo import RETRAINED, service_step
+
+    models, data = tmp_path / "models", tmp_path / "data"
+    shutil.copytree(served.models / "sphere", models / "sphere")
+    shutil.copytree(served.data, data / "sphere.grasps")
+    lines = service_step(models, data)
+    text = "\n".join(lines)
+    assert "GET /v1/models: sphere (grasp" in text and "/v1/models/sphere/plan" in text
+    assert f"model '{RETRAINED}' registered and planned with" in text
+    assert lines[-1] == "  service stopped"
+    assert (models / RETRAINED / "manifest.json").is_file()

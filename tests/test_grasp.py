@@ -8,7 +8,13 @@ from gmr import GMM as ReferenceGMM
 
 from learning.errors import ParameterError
 from learning.grasp import GraspModel, pose_to_q
-from learning.rotations import matrix_to_quat, o6_to_matrix, quat_to_matrix, quat_to_o6
+from learning.rotations import (
+    matrix_to_quat,
+    o6_to_matrix,
+    quat_to_matrix,
+    quat_to_o6,
+    quat_to_o6_one,
+)
 
 
 def cylinder_grasps(n: int = 600, seed: int = 0) -> np.ndarray:
@@ -61,6 +67,13 @@ def test_o6_round_trip_recovers_rotation_and_canonical_quaternion() -> None:
     np.testing.assert_allclose(back, q * np.sign(q[:, :1]), atol=1e-12)
     assert np.allclose(np.einsum("nij,nik->njk", r, r), np.eye(3), atol=1e-12)
     assert np.allclose(np.linalg.det(r), 1.0)
+
+
+def test_o6_of_one_quaternion_in_floats_is_the_array_version() -> None:
+    q = np.random.default_rng(4).normal(size=(50, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    np.testing.assert_allclose([quat_to_o6_one(*r) for r in q.tolist()], quat_to_o6(q),
+                               atol=1e-15)
 
 
 def test_o6_is_the_same_for_q_and_minus_q() -> None:

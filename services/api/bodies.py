@@ -13,7 +13,9 @@ import math
 import re
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_validator
+from pydantic.json_schema import SkipJsonSchema
+from typing_extensions import TypedDict
 
 __all__ = ["MAX_POSES", "NAME_PATTERN", "Bounded", "Command", "Problem", "Strict"]
 
@@ -43,13 +45,16 @@ Metres = Annotated[float, Bounded(-10.0, 10.0, "m, object frame")]
 QuatPart = Annotated[float, Bounded(-1e6, 1e6, "quaternion component; normalised on arrival")]
 
 
-class Pose(Strict):
+class Pose(TypedDict):
     """A hand pose in the object frame: position m, orientation a quaternion (w, x, y, z),
-    normalised on arrival (a norm under 1e-9 has no orientation and is refused)."""
+    normalised on arrival (a norm under 1e-9 has no orientation and is refused, by the
+    route, naming the pose). A TypedDict, not a model: a batch of 10,000 validates in a
+    third of the time (bench/http_service.py)."""
 
-    model_config = ConfigDict(json_schema_extra={
-        "examples": [{"x": 0.0, "y": -0.12, "z": 0.05, "qw": 1.0, "qx": 0.0, "qy": 0.0,
-                      "qz": 0.0}]})
+    __pydantic_config__ = ConfigDict(  # type: ignore[misc]
+        extra="forbid", strict=True, allow_inf_nan=False,
+        json_schema_extra={"examples": [{"x": 0.0, "y": -0.12, "z": 0.05, "qw": 1.0,
+                                         "qx": 0.0, "qy": 0.0, "qz": 0.0}]})
 
     x: Metres
     y: Metres
@@ -59,11 +64,9 @@ class Pose(Strict):
     qy: QuatPart
     qz: QuatPart
 
-    @model_validator(mode="after")
-    def _unit_normalisable(self) -> Pose:
-        if math.sqrt(self.qw ** 2 + self.qx ** 2 + self.qy ** 2 + self.qz ** 2) < 1e-9:
-            raise ValueError("quaternion (qw, qx, qy, qz) has norm below 1e-9: no orientation")
-        return self
+
+POSE_KEYS = ("x", "y", "z", "qw", "qx", "qy", "qz")
+MIN_QUAT_NORM = 1e-9
 
 
 class PlanOne(Strict):
@@ -228,9 +231,16 @@ PrimitiveName = Annotated[str, Field(min_length=1, max_length=64,
 Coefficient = Annotated[float, Bounded(-5.0, 5.0, "mixing coefficient c, 1 (dimensionless); "
                                                   "negative only with extrapolate")]
 Mixture = dict[PrimitiveName, Coefficient]
-Seed = Annotated[int, Field(ge=0, le=2**32 - 1, description="sampling seed: the same seed, "
-                                                            "model and mixture give the same "
-                                                            "motion")]
+
+
+def _whole(v: Any) -> Any:
+    """2.0 is the integer 2 (JSON Schema's ``integer`` allows it); 2.5 and "2" stay refused."""
+    return int(v) if isinstance(v, float) and v.is_integer() and abs(v) < 2**53 else v
+
+
+Seed = Annotated[int, BeforeValidator(_whole),
+                 Field(ge=0, le=2**32 - 1, description="sampling seed: the same seed, model "
+                                                       "and mixture give the same motion")]
 ArmAngle = Annotated[float, Bounded(-4 * math.pi, 4 * math.pi, "arm angle, rad")]
 _MIX_FIELD = ("{primitive: c}; primitives not named get 0; the coefficients sum to 1 (±1e-6) "
               "and are ≥ 0 unless extrapolate (Eqs. 5.5–5.11)")
@@ -271,16 +281,27 @@ class MotionAnswer(BaseModel):
     motion: list[list[float]] = Field(description="one row of 8 arm angles, rad, per frame")
 
 
+def _reach_example() -> list[Any]:
+    """A 4 s reach at 10 Hz, at rest at both ends: both arms raised, elbows bent."""
+    out = []
+    for k in range(40):
+        u = min(max((k - 8) / 24, 0.0), 1.0)
+        s = 0.5 - 0.5 * math.cos(math.pi * u)  # 0 → 1, smooth
+        row = [0.0, 1.2 * s, 0.1 * s, 1.0 * s, 0.0, 1.2 * s, -0.1 * s, 1.0 * s]
+        out.append([round(v, 4) for v in row])
+    return out
+
+
 class RecognizeRequest(Strict):
     """An unseen motion as rows of the 8 arm angles (rad, in the order of ``angles`` in a
     generate answer) sampled uniformly at ``rate_hz``; resampled to the model's rate,
     filtered and trimmed as a recording is (§5.3). At most 120 s of motion."""
 
     model_config = ConfigDict(json_schema_extra={"examples": [
-        {"angles": [[0.0, 0.1, 0.0, 0.2, 0.0, 0.1, 0.0, 0.2]] * 2, "rate_hz": 30.0}]})
+        {"angles": _reach_example(), "rate_hz": 10.0}]})
 
     angles: list[Annotated[list[ArmAngle], Field(min_length=8, max_length=8)]] = Field(
-        min_length=2, max_length=MAX_MOTION_ROWS,
+        min_length=10, max_length=MAX_MOTION_ROWS,
         description="rows of " + ", ".join(ANGLES) + ", rad")
     rate_hz: float = Bounded(1.0, 1000.0, "rate of the rows, Hz")
 
@@ -335,6 +356,13 @@ class CommandAnswer(MotionAnswer):
     to: dict[str, float] = Field(description="the corrected mixture")
 
 
+CsvTable = Annotated[str, Field(min_length=1, max_length=65_536,
+                                description="an effects table: header 'a,b,effect' (two "
+                                            "primitives), one row 'c_a,c_b,effect cm' per "
+                                            "mixture; an empty effect where nothing was "
+                                            "lifted")]
+
+
 class CoefficientRequest(Strict):
     """A wanted effect and the effects table to read it from (§5.2.5): inline as CSV, or the
     one kept in the model folder (``kind``)."""
@@ -342,17 +370,14 @@ class CoefficientRequest(Strict):
     model_config = ConfigDict(json_schema_extra={"examples": [
         {"target": 30.0, "effects_csv": "small,big,effect\n1,0,25\n0.8,0.2,28\n0.5,0.5,35\n"
                                         "0.2,0.8,39\n0,1,43\n"},
-        {"target": 30.0, "kind": "size"}]})
+        {"target": 30.0, "kind": "size"}],
+        "oneOf": [{"required": ["effects_csv"]}, {"required": ["kind"]}]})
 
     target: float = Bounded(-10_000.0, 10_000.0, "the wanted effect, cm: box length between "
                                                  "the hands (size) or box centre height "
                                                  "above the ground (height)")
-    effects_csv: str | None = Field(None, min_length=1, max_length=65_536,
-                                    description="an effects table: header 'a,b,effect' (two "
-                                                "primitives), one row 'c_a,c_b,effect cm' "
-                                                "per mixture; an empty effect where nothing "
-                                                "was lifted")
-    kind: Literal["size", "height"] | None = Field(
+    effects_csv: CsvTable | SkipJsonSchema[None] = None
+    kind: Literal["size", "height"] | SkipJsonSchema[None] = Field(
         None, description="use the table pbdlab boxes effects kept in the model folder, "
                           "effects/size.csv or effects/height.csv")
     extrapolate: bool = Field(False, description="allow a target outside the measured range "
@@ -360,9 +385,10 @@ class CoefficientRequest(Strict):
 
     @model_validator(mode="after")
     def _one_table(self) -> CoefficientRequest:
-        if (self.effects_csv is None) == (self.kind is None):
+        given = self.model_fields_set & {"effects_csv", "kind"}
+        if len(given) != 1 or (self.effects_csv is None and self.kind is None):
             raise ValueError("give either effects_csv (a table inline) or kind (size or "
-                             "height: the table kept in the model folder)")
+                             "height: the table kept in the model folder), not both")
         return self
 
 
@@ -393,3 +419,121 @@ class CoefficientAnswer(BaseModel):
 # ---------------------------------------------------------------------------- jobs
 
 JobState = Literal["queued", "running", "done", "failed", "cancelled"]
+JobKind = Literal["bottle", "grasp", "boxes"]
+MAX_SEED = 2**32 - 1  # numpy's seeds
+
+
+class _JobParams(Strict):
+    """What every kind of job takes: the model's name and the fit's seed."""
+
+    name: str | None = Field(None, pattern=NAME_PATTERN,
+                             description="the new model folder's name under the models "
+                                         "folder; default '<kind>-<first 8 hex digits of the "
+                                         "job id>'; a name that exists is refused (409)")
+    seed: int = Field(0, ge=0, le=MAX_SEED, description="random seed of the fit")
+
+
+class BottleParams(_JobParams):
+    """``bottle`` (thesis ch. 4): DTW over the first cycles, Algorithm 1, a forward and an
+    inverse GMM per cluster (services.trainer.bottle.TrainConfig)."""
+
+    n_cycles: int = Field(4, ge=1, le=1000, description="cycles taken from every trial (the "
+                                                         "thesis: 4)")
+    margin: float = Bounded(0.0, 9.99, "threshold margin over the largest same-setup "
+                                       "same-cycle DTW distance, 1", 0.10)
+    max_gap_s: float = Bounded(0.0, 10.0, "longest run of missing ticks bridged inside a "
+                                          "cycle, s", 0.1)
+    n_components: int | None = Field(None, ge=1, le=1000,
+                                     description="Gaussians of every GMM; null: a BIC scan "
+                                                 "per model")
+    cross_validate: bool = Field(True, description="5-fold cross-validation beside each BIC "
+                                                   "scan (reported; BIC chooses)")
+    jobs: int = Field(2, ge=1, le=32, description="worker processes for the DTW matrix and "
+                                                  "the fits")
+
+
+class GraspParams(_JobParams):
+    """``grasp`` (thesis ch. 3): the grasp GMM of one object's generated grasps."""
+
+    n_components: int | None = Field(None, ge=1, le=1000,
+                                     description="Gaussians; null: BIC over 1..40")
+    sigma: float = Field(1.0, gt=0.0, le=10.0, allow_inf_nan=False,
+                         description="membership cut-off that planning projects onto, "
+                                     "standard deviations (the thesis: 1)")
+
+
+class BoxesParams(_JobParams):
+    """``boxes`` (thesis ch. 5): one left-to-right HMM per primitive and the proto-symbol
+    space."""
+
+    n_states: int | None = Field(10, ge=2, le=60, description="states per HMM; null: the "
+                                                              "cross-validated choice (the "
+                                                              "thesis: 10)")
+    cross_validate: bool = Field(True, description="5-fold cross-validation of the state "
+                                                   "count (reported)")
+
+
+_DATASET = "a folder under the service's data folder"
+
+
+class BottleJob(Strict):
+    model_config = ConfigDict(json_schema_extra={"examples": [
+        {"kind": "bottle", "dataset": "aligned", "params": {"n_cycles": 4, "jobs": 2}}]})
+
+    kind: Literal["bottle"]
+    dataset: str = Field(pattern=NAME_PATTERN, description=f"{_DATASET}: *.aligned.mcap "
+                                                           f"(pbdlab align)")
+    params: BottleParams = Field(default_factory=BottleParams)
+
+
+class GraspJob(Strict):
+    model_config = ConfigDict(json_schema_extra={"examples": [
+        {"kind": "grasp", "dataset": "cylinder1.data", "params": {"n_components": 4}}]})
+
+    kind: Literal["grasp"]
+    dataset: str = Field(pattern=NAME_PATTERN, description=f"{_DATASET}: a grasp dataset "
+                                                           f"(pbdlab sim grasps)")
+    params: GraspParams = Field(default_factory=GraspParams)
+
+
+class BoxesJob(Strict):
+    model_config = ConfigDict(json_schema_extra={"examples": [
+        {"kind": "boxes", "dataset": "boxes", "params": {"n_states": 10}}]})
+
+    kind: Literal["boxes"]
+    dataset: str = Field(pattern=NAME_PATTERN, description=f"{_DATASET}: *.raw.mcap "
+                                                           f"(pbdlab collect boxes)")
+    params: BoxesParams = Field(default_factory=BoxesParams)
+
+
+JobRequest = BottleJob | GraspJob | BoxesJob  # told apart by ``kind``
+
+
+class JobAnswer(BaseModel):
+    """A training job as it stands."""
+
+    id: str = Field(description="16 hex digits")
+    kind: JobKind
+    dataset: str
+    params: dict[str, Any] = Field(description="what the job runs with, defaults filled in")
+    name: str = Field(description="the model folder it writes under the models folder")
+    state: JobState
+    progress: float = Field(ge=0.0, le=1.0, description="0 to 1: counted where the trainer "
+                                                        "counts, else by stage")
+    stage: str | None = Field(description="the trainer's last progress line")
+    log: list[str] = Field(description="the last 20 lines of the worker's log: its "
+                                       "progress, warnings and, when it failed, the error")
+    model: str | None = Field(description="done: the new model's name, in the registry "
+                                          "(GET /v1/models/{name})")
+    error: str | None = Field(description="failed: what went wrong, in one line")
+    ahead: int | None = Field(description="queued: jobs before it in the queue")
+    created: str = Field(description="ISO 8601, UTC")
+    started: str | None = Field(description="ISO 8601, UTC; null while queued")
+    ended: str | None = Field(description="ISO 8601, UTC; null until it ends")
+
+
+class JobList(BaseModel):
+    jobs: list[JobAnswer] = Field(description="oldest first; the last 256 ended jobs are "
+                                              "kept")
+    max_jobs: int = Field(description="jobs running at once; the rest queue (first in, "
+                                      "first out)")

@@ -206,6 +206,39 @@ class Client:
 
     # ------------------------------------------------------------------ training jobs
 
+    def submit_job(self, kind: str, dataset: str, **params: Any) -> dict[str, Any]:
+        """Train a ``kind`` model (bottle, grasp, boxes) on the dataset folder ``dataset``
+        under the service's data folder; ``params`` as the kind takes them (``name`` names
+        the model). The job as queued or started."""
+        body = {"kind": kind, "dataset": dataset, "params": params}
+        return dict(self.call("POST", "/v1/jobs", json=body))
+
+    def job(self, job_id: str) -> dict[str, Any]:
+        return dict(self.call("GET", f"/v1/jobs/{job_id}"))
+
+    def jobs(self) -> list[dict[str, Any]]:
+        return list(self.call("GET", "/v1/jobs")["jobs"])
+
+    def cancel_job(self, job_id: str) -> dict[str, Any]:
+        """Cancel the job; its state once its process has ended (``cancelled``)."""
+        return dict(self.call("DELETE", f"/v1/jobs/{job_id}"))
+
+    def wait_job(self, job_id: str, timeout_s: float = 600.0,
+                 poll_s: float = 0.2) -> dict[str, Any]:
+        """Poll the job until it has ended (done, failed or cancelled) and return it;
+        :class:`ApiError` if it is still queued or running after ``timeout_s``."""
+        import time
+
+        deadline = time.monotonic() + timeout_s
+        while True:
+            info = self.job(job_id)
+            if info["state"] in ("done", "failed", "cancelled"):
+                return info
+            if time.monotonic() >= deadline:
+                raise ApiError(f"job {job_id}: still {info['state']} after {timeout_s:g} s "
+                               f"(stage {info.get('stage')!r})")
+            time.sleep(poll_s)
+
 
 class RemoteStepper:
     """A bottle control session as a :class:`services.controller.bottle.Stepper`: the

@@ -15,8 +15,9 @@ def register(sub: Any) -> None:
     p = sub.add_parser("demo", help="collect, align and view one simulated demonstration, "
                                     "then learn from a reduced dataset and open a novel "
                                     "bottle with the robot, plan grasps on a familiar and a "
-                                    "novel object, and lift a box of a size no "
-                                    "demonstration used")
+                                    "novel object, lift a box of a size no "
+                                    "demonstration used, and serve the models over HTTP "
+                                    "(one call of each kind)")
     p.add_argument("--out", type=Path, default=Path("pbdlab-demo"),
                    help="output folder (default ./pbdlab-demo)")
     p.add_argument("--setup", type=one_setup, default="b3c2",
@@ -44,7 +45,7 @@ def demo(args: argparse.Namespace) -> int:
         f"(open with: rerun {one.aligned_rrd})")
     if args.no_robot:
         return 0
-    return max(bottle(args), grasps(args), boxes(args))
+    return max(bottle(args), grasps(args), boxes(args), service(args))
 
 
 def bottle(args: argparse.Namespace) -> int:
@@ -78,7 +79,7 @@ def grasps(args: argparse.Namespace) -> int:
         f"{steps.GRASP_SIGMA:g} σ; {steps.GRASP_POSES} random starting poses each, planned "
         f"in closed form and executed in pybullet (fingers close until contact, then a "
         f"10 cm lift)")
-    step = steps.grasp_step(args.seed, lines_progress("  "))
+    step = steps.grasp_step(args.seed, lines_progress("  "), out=args.out)
     for o in step.outcomes:
         if o.row is None:
             out(f"  {o.label}: no model ({o.note})")
@@ -109,3 +110,15 @@ def boxes(args: argparse.Namespace) -> int:
     out(f"Rerun file (proto-symbols, joint angles, box and palms): {step.rrd}  "
         f"(open with: rerun {step.rrd})")
     return 0 if res["success"] else 1
+
+
+def service(args: argparse.Namespace) -> int:
+    from services.api.demo import service_step
+    from services.app import demo as steps
+
+    out(f"\nThe models over HTTP: pbdlab serve in the background over {args.out / steps.MODELS}"
+        f", one call of each kind through the Python client, then stopped")
+    for line in service_step(args.out / steps.MODELS, args.out / steps.DATA,
+                             lines_progress("  ")):
+        out(line)
+    return 0

@@ -60,7 +60,9 @@ def register(sub: Any) -> None:
                     "none is given), generates the motion and executes it on the two-arm "
                     "robot in pybullet. Success: the box lifted at least 5 cm and held 1 s "
                     "without slipping.")
-    r.add_argument("--model", type=Path, required=True, help="model folder (pbdlab train boxes)")
+    r.add_argument("--model", required=True,
+                   help="model folder (pbdlab train boxes), or its name on the service with "
+                        "--api")
     want = r.add_mutually_exclusive_group(required=True)
     want.add_argument("--size", type=number(0, 5, lo_open=True),
                       help="box length between the hands, m")
@@ -68,12 +70,14 @@ def register(sub: Any) -> None:
                       help="box centre height above the ground, m")
     r.add_argument("--effects", type=Path, default=None,
                    help="effects CSV of the pair (default: MODEL/effects/size.csv or "
-                        "height.csv, measured if missing)")
+                        "height.csv, measured if missing; with --api the one kept in the "
+                        "model folder on the service, or this file sent to it)")
     r.add_argument("--extrapolate", action="store_true",
                    help="allow a box outside the measured range (feasibility not guaranteed)")
     r.add_argument("--rrd", type=Path, default=None, help="write a Rerun file of the run")
     add_seed(r, "sampling")
     add_json(r)
+    add_api(r, "the mixture and the motion come from the service, the robot runs here")
     r.set_defaults(handler=boxes)
 
 
@@ -125,9 +129,12 @@ def boxes(args: argparse.Namespace) -> int:
 
     kind = "size" if args.size is not None else "height"
     value_m = float(args.size if args.size is not None else args.height)
-    res = lift(LiftBoxRequest(model=args.model, kind=kind, value_m=value_m, effects=args.effects,
-                              allow_extrapolation=args.extrapolate, seed=args.seed,
-                              rrd=args.rrd), progress=lines_progress())
+    if args.api is not None:
+        res = _boxes_remote(args, kind, value_m)
+    else:
+        res = lift(LiftBoxRequest(model=Path(args.model), kind=kind, value_m=value_m,
+                                  effects=args.effects, allow_extrapolation=args.extrapolate,
+                                  seed=args.seed, rrd=args.rrd), progress=lines_progress())
     if args.json:
         out_json(res)
     else:
@@ -137,3 +144,42 @@ def boxes(args: argparse.Namespace) -> int:
             f"{100 * res['lifted_m']:.1f} cm, slip {1000 * res['slip_m']:.1f} mm"
             + (f"; Rerun file: {args.rrd}" if args.rrd else ""))
     return 0 if res["success"] else 1
+
+
+def _boxes_remote(args: argparse.Namespace, kind: str, value_m: float) -> dict[str, Any]:
+    """``run boxes --api``: the mixture (from the effects table) and the motion come from
+    the service; the motion is executed here, as the in-process run executes its own."""
+    import numpy as np
+
+    from learning.errors import ParameterError
+    from services.api.client import ApiError
+    from services.app.boxes import EFFECT_FILES, HEIGHT_PRIMITIVES, SIZE_PRIMITIVES, lift_motion
+
+    if args.rrd is not None:
+        raise ParameterError("--rrd needs the model folder here (the view shows its "
+                             "primitives); it cannot be written with --api")
+    effects_csv = args.effects.read_text() if args.effects is not None else None
+    name = str(args.model)
+    with api_client(args) as api:
+        try:
+            co = api.coefficient(name, 100.0 * value_m, effects_csv=effects_csv,
+                                 kind=None if effects_csv is not None else kind,
+                                 extrapolate=args.extrapolate)
+        except ApiError as exc:
+            if exc.status != 404 or effects_csv is not None or "effects table" not in str(exc):
+                raise
+            pair = SIZE_PRIMITIVES if kind == "size" else HEIGHT_PRIMITIVES
+            raise ParameterError(
+                f"model {name!r} on {args.api} keeps no {kind} effects table: run pbdlab "
+                f"boxes effects --model MODEL --pair {','.join(pair)} --out FILE on the "
+                f"service's machine (it keeps the table in MODEL/effects/"
+                f"{EFFECT_FILES[kind]}), or give --effects FILE") from None
+        gen = api.generate(name, co["coefficients"], extrapolate=args.extrapolate,
+                           seed=args.seed)
+    if not args.json:
+        err(f"mixture {', '.join(f'{k}={v:.2f}' for k, v in co['coefficients'].items())} and "
+            f"its motion ({gen['frames']} frames) from {args.api}; executing it here")
+    return lift_motion(np.asarray(gen["t_s"], dtype=float),
+                       np.asarray(gen["motion"], dtype=float), float(gen["rate_hz"]), kind,
+                       value_m, coefficients=co["coefficients"], regression=co["regression"],
+                       extrapolated=bool(gen["extrapolated"]))

@@ -15,7 +15,8 @@ from learning.hmm import LeftToRightHMM
 from learning.mixing import MimesisExtrapolationWarning, mix
 from services.trainer.boxes import BoxesModel
 
-__all__ = ["GENERATE_SAMPLES", "Generated", "generate_motion", "lift_with", "mixed_hmm"]
+__all__ = ["GENERATE_SAMPLES", "Generated", "box_world_for", "execute_motion", "generate_motion",
+           "lift_with", "mixed_hmm"]
 
 GENERATE_SAMPLES = 100  # sampled state paths averaged into one motion (Eq. 5.12)
 
@@ -51,28 +52,45 @@ def generate_motion(model: BoxesModel, coefficients: dict[str, float], *, seed: 
                      extrapolated)
 
 
+def box_world_for(angles: np.ndarray, kind: str, value_m: float) -> Any:
+    """The world a motion is tried in: a box whose length (``kind`` "size") or centre height
+    ("height") is ``value_m``, m; the other dimension and the box's distance are where the
+    motion (T, 8), rad, closes by forward kinematics."""
+    from learning.arm_kinematics import grasp_estimate
+    from services.sim.boxes.world import BoxWorldConfig
+
+    est = grasp_estimate(angles)
+    base = BoxWorldConfig()
+    if kind == "size":
+        return BoxWorldConfig(box_size_m=(value_m, base.box_size_m[1], base.box_size_m[2]),
+                              box_centre_height_m=est["box_centre_height_m"],
+                              box_x_m=est["box_x_m"])
+    return BoxWorldConfig(box_size_m=(est["box_length_m"], base.box_size_m[1],
+                                      base.box_size_m[2]),
+                          box_centre_height_m=value_m, box_x_m=est["box_x_m"])
+
+
+def execute_motion(angles: np.ndarray, rate_hz: float, kind: str, value_m: float
+                   ) -> tuple[Any, Any]:
+    """Execute a motion (T, 8), rad at ``rate_hz``, on the two-arm robot against the box of
+    :func:`box_world_for`, wherever the motion was generated (here or by a service).
+    Returns the world config and the run."""
+    from services.sim.boxes.world import BoxWorld
+
+    cfg = box_world_for(angles, kind, value_m)
+    with BoxWorld(cfg) as world:
+        run = world.execute(angles, rate_hz)
+    return cfg, run
+
+
 def lift_with(model: BoxesModel, coefficients: dict[str, float], kind: str, value_m: float,
               *, seed: int = 0, allow_extrapolation: bool = False, rrd: Path | None = None
               ) -> tuple[Generated, Any, Any]:
     """Generate the mixture's motion and execute it against a box whose length (``kind``
     "size") or centre height ("height") is ``value_m``, m; the other dimension is where the
     motion closes by forward kinematics. Returns the motion, the world config and the run."""
-    from learning.arm_kinematics import grasp_estimate
-    from services.sim.boxes.world import BoxWorld, BoxWorldConfig
-
     g = generate_motion(model, coefficients, seed=seed, allow_extrapolation=allow_extrapolation)
-    est = grasp_estimate(g.angles)
-    base = BoxWorldConfig()
-    if kind == "size":
-        cfg = BoxWorldConfig(box_size_m=(value_m, base.box_size_m[1], base.box_size_m[2]),
-                             box_centre_height_m=est["box_centre_height_m"],
-                             box_x_m=est["box_x_m"])
-    else:
-        cfg = BoxWorldConfig(box_size_m=(est["box_length_m"], base.box_size_m[1],
-                                         base.box_size_m[2]),
-                             box_centre_height_m=value_m, box_x_m=est["box_x_m"])
-    with BoxWorld(cfg) as world:
-        run = world.execute(g.angles, model.rate_hz)
+    cfg, run = execute_motion(g.angles, model.rate_hz, kind, value_m)
     if rrd is not None:
         from dashboards.boxes import write_box_run
 

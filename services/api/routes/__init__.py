@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
-from services.api.routes import bottle, boxes, grasp, health, models
+from services.api.routes import bottle, boxes, grasp, health, jobs, models
 
 __all__ = ["ROUTERS"]
 
@@ -15,4 +15,5 @@ ROUTERS: list[tuple[APIRouter, bool]] = [
     (grasp.router, True),
     (bottle.router, True),
     (boxes.router, True),
+    (jobs.router, True),
 ]

@@ -34,12 +34,12 @@ from services.api.bodies import (
     RecognizeRequest,
 )
 from services.api.registry import Entry, NotFound
-from services.api.routes._answer import answer
+from services.api.routes._answer import JsonRoute, answer
 from services.api.routes.models import ModelName
 
 __all__ = ["RECORDING_MAX_BYTES", "router"]
 
-router = APIRouter(prefix="/v1/models/{name}", tags=["boxes"])
+router = APIRouter(prefix="/v1/models/{name}", tags=["boxes"], route_class=JsonRoute)
 
 RECORDING_MAX_BYTES = 32 * MiB  # an uploaded raw recording (a Kinect stream: ~12 kB/s)
 JSON, BINARY, CSV = "application/json", "application/octet-stream", "text/csv"
@@ -233,17 +233,16 @@ async def coefficient(request: Request, body: CoefficientRequest,
 
 def _coefficient(entry: Entry, body: CoefficientRequest) -> tuple[Any, str]:
     """The use case on the inline table, or on the kept one (a file: off the event loop)."""
-    from learning.effects import parse_effects_csv
-    from services.app.boxes import NoEffectsTable, coefficient_for, kept_effects
+    from services.app.boxes import NoEffectsTable, coefficient_for, effects_table, kept_effects
 
     if body.effects_csv is not None:
-        table, where = parse_effects_csv(body.effects_csv, "effects_csv"), "inline"
+        table, where = effects_table(body.effects_csv, "effects_csv"), "inline"
     else:
         assert body.kind is not None  # the body's validator: one of the two
         try:
             table, path = kept_effects(entry.model, body.kind)
         except NoEffectsTable as exc:
-            raise NotFound(str(exc)) from None
+            raise NotFound(f"model {entry.name!r}: {exc}") from None
         where = f"effects/{path.name}"
     return coefficient_for(table, body.target, allow_extrapolation=body.extrapolate,
                            primitives=entry.model.primitives), where

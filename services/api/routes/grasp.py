@@ -55,10 +55,11 @@ def _plans(planner: Any, P: np.ndarray) -> list[dict[str, Any]]:
     """§3.2.3 in one pass over the rows (one pose: ``plan``, no batch overhead); per pose
     the answer's fields, as dict literals (the fastest way to build them in Python)."""
     from learning.grasp import pose_to_q
+    from learning.rotations import quat_to_o6_one
 
-    Q = pose_to_q(P[:, :3], P[:, 3:])
-    if len(Q) == 1:
-        one = planner.plan(Q[0])
+    if len(P) == 1:
+        x, y, z, *quat = P[0].tolist()
+        one = planner.plan(np.array([x, y, z, *quat_to_o6_one(*quat)]))
         plans: Any = SimpleNamespace(
             position=one.position[None], quaternion_wxyz=one.quaternion_wxyz[None],
             theta=one.theta[None], component=np.array([one.component]),
@@ -67,7 +68,7 @@ def _plans(planner: Any, P: np.ndarray) -> list[dict[str, Any]]:
         if hasattr(one, "primitive"):
             plans.primitive, plans.feasible = np.array([one.primitive]), np.array([one.feasible])
     else:
-        plans = planner.plan_batch(Q)
+        plans = planner.plan_batch(pose_to_q(P[:, :3], P[:, 3:]))
     poses = np.column_stack([plans.position, plans.quaternion_wxyz]).tolist()
     names = FINGERS[: plans.theta.shape[1]]
     fingers = [dict(zip(names, t, strict=True)) for t in plans.theta.tolist()]
