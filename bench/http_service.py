@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import gc
 import json
 import os
 import socket
@@ -144,10 +145,9 @@ async def controller(port: int, model: str, sessions: int, seconds: float,
     return latencies
 
 
-async def single_plans(port: int, model: str, connections: int, seconds: float,
-                       poses: list[dict[str, float]]) -> tuple[int, float, list[float]]:
+async def closed_loop(port: int, reqs: list[bytes], connections: int, seconds: float
+                      ) -> tuple[int, float, list[float]]:
     """Requests answered, elapsed s and round-trip ms, closed loop on each connection."""
-    reqs = [post(f"/v1/models/{model}/plan", {"pose": p}) for p in poses]
     latencies: list[float] = []
     done = 0
     t_end = time.perf_counter() + seconds
@@ -168,6 +168,9 @@ async def single_plans(port: int, model: str, connections: int, seconds: float,
     t0 = time.perf_counter()
     await asyncio.gather(*(one(k) for k in range(connections)))
     return done, time.perf_counter() - t0, latencies
+
+
+HEALTHZ = b"GET /healthz HTTP/1.1\r\nHost: bench\r\n\r\n"
 
 
 async def batch_plans(port: int, model: str, poses: list[dict[str, float]],
@@ -247,7 +250,10 @@ def in_process(models: Path, grasp: str, bottle: str, states: np.ndarray,
         tb.append(time.perf_counter() - start)
     out["batch_in_process_plans_s"] = BATCH / float(np.median(tb))
 
-    # the route's stages: parse + validate, rows, model + answer fields, serialise
+    # the route's stages: parse + validate, rows, model + answer fields, serialise; the heap
+    # frozen out of the collector as pbdlab serve does it (services/api/server.py)
+    gc.collect()
+    gc.freeze()
     adapter = TypeAdapter(PlanRequest)
     stages: dict[str, dict[str, float]] = {}
     for label, body in (("one pose", {"pose": poses[0]}), ("10,000 poses",
@@ -297,8 +303,11 @@ def main(argv: list[str] | None = None) -> int:
     proc, port = start_server(args.models)
     try:
         steps = asyncio.run(controller(port, args.bottle, args.sessions, args.seconds, states))
-        n, elapsed, plan_ms = asyncio.run(single_plans(port, args.grasp, args.connections,
-                                                       args.seconds, poses[:2000]))
+        hz, hz_s, _ = asyncio.run(closed_loop(port, [HEALTHZ], args.connections,
+                                              args.seconds / 2))
+        reqs = [post(f"/v1/models/{args.grasp}/plan", {"pose": p}) for p in poses[:2000]]
+        n, elapsed, plan_ms = asyncio.run(closed_loop(port, reqs, args.connections,
+                                                      args.seconds))
         batch_s = asyncio.run(batch_plans(port, args.grasp, poses, args.repeats))
     finally:
         os.killpg(proc.pid, 15)
@@ -308,6 +317,7 @@ def main(argv: list[str] | None = None) -> int:
         "step_http_ms": {"p50": float(np.percentile(steps, 50)),
                          "p99": float(np.percentile(steps, 99)), "n": len(steps),
                          "sessions": args.sessions, "rate_hz_each": 100},
+        "healthz_http_req_s": hz / hz_s,
         "plan_http_req_s": n / elapsed,
         "plan_http_ms": {"p50": float(np.percentile(plan_ms, 50)),
                          "p99": float(np.percentile(plan_ms, 99))},
@@ -329,6 +339,9 @@ def main(argv: list[str] | None = None) -> int:
           f"{res['plan_http_ms']['p50']:.2f} ms; in process {base['plan_in_process_us']:.0f} "
           f"µs a plan ({1e6 / base['plan_in_process_us']:,.0f}/s): "
           f"{res['plan_http_req_s'] * base['plan_in_process_us'] / 1e6:.2f}× of it")
+    print(f"  the framework's floor on this machine: GET /healthz (no body, no model) "
+          f"{res['healthz_http_req_s']:,.0f} req/s on the same connections; the plan route "
+          f"gets {res['plan_http_req_s'] / res['healthz_http_req_s']:.2f}× of it")
     print(f"batched plans over HTTP, {BATCH:,} poses a request: "
           f"{res['batch_http_plans_s']:,.0f} plans/s ({res['batch_http_ms']:.0f} ms a request; "
           f"target ≥ {TARGET_BATCH_PLANS_S:,.0f}); in process plan_batch "

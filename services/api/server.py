@@ -9,6 +9,7 @@ for one worker (or one keep-alive connection per session).
 
 from __future__ import annotations
 
+import gc
 import ipaddress
 import json
 import os
@@ -54,13 +55,23 @@ def _encode(config: ServiceConfig) -> str:
     return json.dumps({k: (str(v) if isinstance(v, Path) else v) for k, v in d.items()})
 
 
+def _frozen(app: Any) -> Any:
+    """The app, with everything allocated so far (numpy, scipy, pybullet, the models) moved
+    out of the garbage collector's reach: a 10,000-pose answer builds 30,000 dicts, and
+    every full collection walked that heap too, 4x the time of building them
+    (bench/http_service.py)."""
+    gc.collect()
+    gc.freeze()
+    return app
+
+
 def app_from_env() -> Any:
     """The app for one uvicorn worker, from the configuration the parent left in ``ENV``."""
     d = json.loads(os.environ[ENV])
     d["models"] = Path(d["models"])
     d["data"] = Path(d["data"]) if d["data"] else None
     d["cors_origins"] = tuple(d["cors_origins"])
-    return create_app(ServiceConfig(**d))
+    return _frozen(create_app(ServiceConfig(**d)))
 
 
 def serve(config: ServiceConfig, *, host: str = "127.0.0.1", port: int = 8000,
@@ -75,4 +86,4 @@ def serve(config: ServiceConfig, *, host: str = "127.0.0.1", port: int = 8000,
         os.environ[ENV] = _encode(config)
         uvicorn.run("services.api.server:app_from_env", factory=True, workers=workers, **kw)
     else:
-        uvicorn.run(create_app(config), **kw)
+        uvicorn.run(_frozen(create_app(config)), **kw)

@@ -4,7 +4,6 @@ primitives: one pose or a batch of up to 10,000 per request."""
 from __future__ import annotations
 
 import operator
-from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -51,33 +50,39 @@ def _rows(poses: list[Pose], field: str) -> np.ndarray:
     return P
 
 
+def _fingers(theta: list[float]) -> dict[str, float]:
+    if len(theta) == 4:  # the three-finger hand: a literal is 3x faster than dict(zip())
+        return {"spread": theta[0], "flex1": theta[1], "flex2": theta[2], "flex3": theta[3]}
+    return dict(zip(FINGERS, theta, strict=False))
+
+
 def _plans(planner: Any, P: np.ndarray) -> list[dict[str, Any]]:
-    """§3.2.3 in one pass over the rows (one pose: ``plan``, no batch overhead); per pose
-    the answer's fields, as dict literals (the fastest way to build them in Python)."""
+    """§3.2.3 for the rows (one pose: ``plan``, no array overhead; more: ``plan_batch``, one
+    pass); per pose the answer's fields, built as dict literals in one comprehension."""
     from learning.grasp import pose_to_q
     from learning.rotations import quat_to_o6_one
 
     if len(P) == 1:
         x, y, z, *quat = P[0].tolist()
         one = planner.plan(np.array([x, y, z, *quat_to_o6_one(*quat)]))
-        plans: Any = SimpleNamespace(
-            position=one.position[None], quaternion_wxyz=one.quaternion_wxyz[None],
-            theta=one.theta[None], component=np.array([one.component]),
-            membership=np.array([one.membership]), projected=np.array([one.projected]),
-            mahalanobis=np.array([one.mahalanobis]))
+        p = [*one.position.tolist(), *one.quaternion_wxyz.tolist()]
+        row = {"pose": {"x": p[0], "y": p[1], "z": p[2], "qw": p[3], "qx": p[4], "qy": p[5],
+                        "qz": p[6]},
+               "fingers": _fingers(one.theta.tolist()), "component": int(one.component),
+               "membership": float(one.membership), "projected": bool(one.projected),
+               "mahalanobis": float(one.mahalanobis)}
         if hasattr(one, "primitive"):
-            plans.primitive, plans.feasible = np.array([one.primitive]), np.array([one.feasible])
-    else:
-        plans = planner.plan_batch(pose_to_q(P[:, :3], P[:, 3:]))
-    poses = np.column_stack([plans.position, plans.quaternion_wxyz]).tolist()
-    names = FINGERS[: plans.theta.shape[1]]
-    fingers = [dict(zip(names, t, strict=True)) for t in plans.theta.tolist()]
-    out = [{"pose": {"x": p[0], "y": p[1], "z": p[2], "qw": p[3], "qx": p[4], "qy": p[5],
-                     "qz": p[6]},
-            "fingers": f, "component": k, "membership": m, "projected": j, "mahalanobis": d}
-           for p, f, k, m, j, d in zip(poses, fingers, plans.component.tolist(),
-                                       plans.membership.tolist(), plans.projected.tolist(),
-                                       plans.mahalanobis.tolist(), strict=True)]
+            row["primitive"], row["feasible"] = int(one.primitive), bool(one.feasible)
+        return [row]
+    plans = planner.plan_batch(pose_to_q(P[:, :3], P[:, 3:]))
+    rows = np.column_stack([plans.position, plans.quaternion_wxyz, plans.theta]).tolist()
+    out = [{"pose": {"x": r[0], "y": r[1], "z": r[2], "qw": r[3], "qx": r[4], "qy": r[5],
+                     "qz": r[6]},
+            "fingers": _fingers(r[7:]), "component": k, "membership": m, "projected": j,
+            "mahalanobis": d}
+           for r, k, m, j, d in zip(rows, plans.component.tolist(), plans.membership.tolist(),
+                                    plans.projected.tolist(), plans.mahalanobis.tolist(),
+                                    strict=True)]
     if hasattr(plans, "primitive"):
         for row, k, f in zip(out, plans.primitive.tolist(), plans.feasible.tolist(),
                              strict=True):
