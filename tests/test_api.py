@@ -24,7 +24,7 @@ from schemathesis.checks import positive_data_acceptance
 
 from services.api.app import ServiceConfig, create_app
 from services.api.client import ApiError, Client, Pose
-from tests.conftest import Procs, call_cli, run_cli, start_service
+from tests.conftest import Procs, call_cli, start_service
 
 POSE = Pose(0.0, -0.12, 0.05, 1.0, 0.0, 0.0, 0.0)
 
@@ -241,15 +241,15 @@ def test_a_real_server_answers_each_route_family(procs: Procs, served: Served) -
         res = api.http.post("/v1/models/sphere/sessions", json={})
         assert res.status_code == 409  # a grasp model has no control sessions
         assert "pbdlab_http_request_duration_seconds" in api.http.get("/metrics").text
-    res = run_cli("plan", "grasp", "--api", url, "--model", "sphere", "--pose",
-                  "0,-0.12,0.05,1,0,0,0")
+    res = call_cli("plan", "grasp", "--api", url, "--model", "sphere", "--pose",
+                   "0,-0.12,0.05,1,0,0,0")
     assert res.returncode == 0, res.stderr
     assert json.loads(res.stdout)["model"] == "sphere"
 
 
 def test_off_loopback_the_server_needs_a_token(procs: Procs, served: Served,
                                                tmp_path: Path) -> None:
-    res = run_cli("serve", "--models", str(served.models), "--host", "0.0.0.0")
+    res = call_cli("serve", "--models", str(served.models), "--host", "0.0.0.0")
     assert res.returncode == 2 and "--token-file" in res.stderr
     assert "Traceback" not in res.stderr
     token = tmp_path / "token"
@@ -260,11 +260,11 @@ def test_off_loopback_the_server_needs_a_token(procs: Procs, served: Served,
     assert httpx.get(f"{url}/v1/models").status_code == 401
     with Client(url, token="t0ken") as api:
         assert api.models()[0]["name"] == "sphere"
-    res = run_cli("plan", "grasp", "--api", url, "--model", "sphere", "--pose",
-                  "0,-0.12,0.05,1,0,0,0")
+    res = call_cli("plan", "grasp", "--api", url, "--model", "sphere", "--pose",
+                   "0,-0.12,0.05,1,0,0,0")
     assert res.returncode == 2 and "401" in res.stderr
-    res = run_cli("plan", "grasp", "--api", url, "--token-file", str(token), "--model",
-                  "sphere", "--pose", "0,-0.12,0.05,1,0,0,0")
+    res = call_cli("plan", "grasp", "--api", url, "--token-file", str(token), "--model",
+                   "sphere", "--pose", "0,-0.12,0.05,1,0,0,0")
     assert res.returncode == 0, res.stderr
 
 

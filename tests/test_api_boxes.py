@@ -11,7 +11,6 @@ import json
 import math
 import shutil
 from collections.abc import Iterator
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -386,12 +385,28 @@ def test_the_boxes_routes_answer_as_documented_under_fuzzing(models: Path) -> No
         answers_as_documented()
 
 
-def _measure_size_table(model: Path) -> str:
-    """Table 5.1 measured on the robot and kept in ``model`` (45 executions, ~25 s)."""
-    from services.app.boxes import keep_effects
+def _estimated_size_table(model: Path) -> str:
+    """A size effects table kept in ``model``: each mixture's box length by forward
+    kinematics of its motion (what the measured table's search starts from), not measured
+    on the robot (45 executions, ~25 s). Both runs below read the same table, which is all
+    their comparison needs."""
+    from learning.arm_kinematics import grasp_estimate
+    from learning.effects import EffectTable
+    from services.app.boxes import EFFECT_COEFFICIENTS, EFFECT_FILES
     from services.app.store import DEFAULT_STORE
+    from services.controller.boxes import generate_motion
 
-    _, kept = keep_effects(DEFAULT_STORE.load(model, "boxes"), ("small", "big"), "size")
+    loaded = DEFAULT_STORE.load(model, "boxes")
+    sizes = []
+    for c in EFFECT_COEFFICIENTS:
+        coeffs = dict.fromkeys(loaded.primitives, 0.0)
+        coeffs["small"], coeffs["big"] = c, 1.0 - c
+        sizes.append(100.0 * grasp_estimate(generate_motion(loaded, coeffs).angles)[
+            "box_length_m"])
+    table = EffectTable(("small", "big"), np.asarray(EFFECT_COEFFICIENTS), np.asarray(sizes))
+    kept = model / "effects" / EFFECT_FILES["size"]
+    kept.parent.mkdir(exist_ok=True)
+    kept.write_text(table.to_csv())
     return kept.read_text()
 
 
@@ -400,10 +415,8 @@ def test_run_boxes_with_the_model_on_a_service_lifts_as_the_in_process_run(
     models = tmp_path / "models"
     model = _copy_model(trained_mimesis.model, models / "boxes")
     _copy_model(trained_mimesis.model, models / "bare")
-    with ThreadPoolExecutor(1) as pool:  # the service starts while the table is measured
-        starting = pool.submit(start_service, procs, models)
-        table = _measure_size_table(model)
-        url = starting.result()
+    table = _estimated_size_table(model)
+    url = start_service(procs, models)
     sizes = sorted(float(r.split(",")[2]) for r in table.splitlines()[1:] if r.split(",")[2])
     size_m = f"{round(0.5 * (sizes[0] + sizes[-1]), 1) / 100:.4f}"
     here = call_cli("run", "boxes", "--model", str(model), "--size", size_m, "--seed", "1",

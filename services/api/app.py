@@ -26,6 +26,7 @@ from fastapi import Depends, FastAPI, Request
 from fastapi.exceptions import HTTPException, RequestValidationError
 from fastapi.responses import JSONResponse
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from fastapi_offline import FastAPIOffline
 from prometheus_client import CollectorRegistry, Histogram
 from prometheus_client.core import GaugeMetricFamily
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
@@ -187,7 +188,9 @@ def create_app(config: ServiceConfig) -> FastAPI:
         if svc.jobs is not None:
             svc.jobs.close()  # running jobs end; nothing half-written is registered
 
-    app = FastAPI(
+    # fastapi-offline: the docs page with Swagger UI's files served from the package, not a
+    # CDN; a lab network often has no way out.
+    app = FastAPIOffline(
         title="pbdlab", version="0.1.0", lifespan=lifespan, max_body_size=config.max_body_bytes,
         description="The learnt models of pbdlab over HTTP: grasp planning (thesis ch. 3), "
                     "the bottle controller's control sessions (ch. 4), motion primitives "
