@@ -219,6 +219,16 @@ def trained_mosaic(tmp_path_factory: pytest.TempPathFactory) -> TrainedMosaic:
     return TrainedMosaic(raw, aligned, model, res.stdout)
 
 
+@pytest.fixture(scope="session")
+def b1_run(trained_mosaic: TrainedMosaic) -> object:
+    """The session model opening b1 in process (seed 0, a private zenoh port): the run
+    ``test_run_bottle`` checks and the run over HTTP is compared with."""
+    from services.controller.bottle_run import RunRequest, run_request
+
+    transport = TransportConfig(listen=(free_loopback_endpoint(),))
+    return run_request(RunRequest(model=trained_mosaic.model, bottle="b1", transport=transport))
+
+
 @dataclass(frozen=True)
 class TrainedMimesis:
     raw: Path

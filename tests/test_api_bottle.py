@@ -11,6 +11,7 @@ import shutil
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -21,11 +22,10 @@ from schemathesis.checks import positive_data_acceptance
 
 from services.api.app import ServiceConfig, create_app
 from services.api.client import ApiError, Client
-from services.controller.bottle import RunConfig, TurnStepper
-from services.controller.bottle_run import RunRequest, run_request
+from services.controller.bottle import RunConfig, Stepper, TurnStepper
 from services.trainer.artifact import read_artifact, write_artifact
 from services.trainer.bottle import BOTTLE_KIND, BOTTLE_VERSION, load_bottle_model
-from services.transport import TransportConfig, free_loopback_endpoint
+from services.transport import free_loopback_endpoint
 from tests.conftest import Procs, TrainedMosaic, run_cli, start_service
 
 # (displacement rad, torque N·m, grip N) of a turn's first ticks, as the robot felt them
@@ -53,11 +53,11 @@ def _local(folder: Path) -> TurnStepper:
     return TurnStepper(model.fresh(), cfg)
 
 
-def _ticks(stepper: TurnStepper | object) -> list[tuple[tuple[float, float], list[float], bool]]:
-    stepper.begin()  # type: ignore[attr-defined]
+def _ticks(stepper: Stepper) -> list[tuple[tuple[float, float], list[float], bool]]:
+    stepper.begin()
     out = []
     for s, tau, grip in TICKS:
-        t = stepper.step(s, tau, grip)  # type: ignore[attr-defined]
+        t = stepper.step(s, tau, grip)
         out.append((t.command, t.responsibilities.tolist(), t.outside))
     return out
 
@@ -153,7 +153,7 @@ def test_the_step_route_under_schemathesis_on_a_live_session(models: Path) -> No
     answers_as_documented()
 
 
-def test_run_bottle_over_http_is_the_run_in_process(procs: Procs, trained_mosaic: TrainedMosaic,
+def test_run_bottle_over_http_is_the_run_in_process(procs: Procs, b1_run: Any,
                                                     models: Path) -> None:
     """Same seed, same bottle: the same outcome, cycles and dominant modules, to the bit."""
     url = start_service(procs, models)
@@ -161,9 +161,7 @@ def test_run_bottle_over_http_is_the_run_in_process(procs: Procs, trained_mosaic
                   "--json", "--listen", free_loopback_endpoint(), timeout=300)
     assert res.returncode == 0, res.stderr
     remote = json.loads(res.stdout)
-    local = run_request(RunRequest(model=trained_mosaic.model, bottle="b1",
-                                   transport=TransportConfig(listen=(free_loopback_endpoint(),))))
-    assert remote == json.loads(json.dumps(local.to_json()))
+    assert remote == json.loads(json.dumps(b1_run.to_json()))
     assert remote["opened"] and remote["dominant_modules"]
     res = run_cli("run", "bottle", "--api", url, "--model", "nope", "--bottle", "b1")
     assert res.returncode == 2 and "404" in res.stderr and "Traceback" not in res.stderr

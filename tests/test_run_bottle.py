@@ -6,6 +6,7 @@ import json
 import shutil
 from collections import Counter
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -29,8 +30,8 @@ def _most(dominant: list[str]) -> str:
     return Counter(dominant).most_common(1)[0][0]
 
 
-def test_b1_opens_with_the_module_of_cluster_3_dominant(trained_mosaic: TrainedMosaic) -> None:
-    result = run_request(_request(trained_mosaic, "b1"))
+def test_b1_opens_with_the_module_of_cluster_3_dominant(b1_run: Any) -> None:
+    result = b1_run
     assert result.opened and not result.outside
     assert _most(result.dominant_modules) == "cluster3"
     assert 0.6 < result.peak_torque < 0.75  # b1 breaks away at 0.65 N·m
