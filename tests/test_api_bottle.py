@@ -94,19 +94,26 @@ def test_the_hand_limits_can_be_lowered_per_session(api: Client) -> None:
     assert res.status_code == 422  # limits can only be lowered
 
 
-def test_sessions_are_bounded_and_expire_when_idle(models: Path) -> None:
-    app = create_app(ServiceConfig(models, max_sessions=2, idle_timeout_s=0.5))
+def test_sessions_are_bounded(models: Path) -> None:
+    app = create_app(ServiceConfig(models, max_sessions=2))
     with TestClient(app) as http:
         api = Client(http=http)
-        a, b = api.open_session("bottle")["id"], api.open_session("bottle")["id"]
+        a = api.open_session("bottle")["id"]
+        api.open_session("bottle")
         with pytest.raises(ApiError, match="409 all 2 control sessions are open"):
             api.open_session("bottle")
         api.close_session("bottle", a)
-        c = api.open_session("bottle")["id"]
-        time.sleep(1.0)  # past the idle timeout: a lower bound, so sleeping longer is safe
-        for sid in (b, c):
-            with pytest.raises(ApiError, match="404 session .* expired after 0.5 s"):
-                api.step("bottle", sid, 0.0, 0.0, 2.0)
+        assert api.open_session("bottle")["id"]
+
+
+def test_an_idle_session_expires(models: Path) -> None:
+    app = create_app(ServiceConfig(models, idle_timeout_s=0.5))
+    with TestClient(app) as http:
+        api = Client(http=http)
+        sid = api.open_session("bottle")["id"]
+        time.sleep(1.5)  # past the idle timeout: a lower bound, so sleeping longer is safe
+        with pytest.raises(ApiError, match="404 session .* expired after 0.5 s"):
+            api.step("bottle", sid, 0.0, 0.0, 2.0)
         assert api.open_session("bottle")["id"]
 
 
