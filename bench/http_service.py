@@ -13,9 +13,12 @@ same model folders: ``TurnStepper.step`` for the controller, ``GraspModel.plan``
 2. Single plans: ``--connections`` connections in a closed loop, one pose per request;
    requests/s. Target ≥ 2,000 req/s.
 3. Batched: one request of 10,000 poses, ``--repeats`` times; plans/s from the median.
-   Target ≥ 100,000 plans/s.
+   Target ≥ 100,000 plans/s. Then the same on a second server started with
+   ``PBDLAB_SERVE_GC_FREEZE=0`` (its heap left to the garbage collector).
 4. Where the time goes: the route's stages timed in this process (body parse and
-   validation, the model, the answer's serialisation) for one pose and for 10,000.
+   validation, the model, the answer's serialisation) for one pose and for 10,000, and the
+   choices made because of them against what they replaced (the standard library's JSON
+   parser; a pose model with a validator per pose).
 
     python -m bench.http_service --models DIR [--grasp NAME] [--bottle NAME] [--seconds 10]
                                  [--sessions 8] [--connections 8] [--repeats 5] [--json]
@@ -88,13 +91,14 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def start_server(models: Path) -> tuple[subprocess.Popen[bytes], int]:
+def start_server(models: Path, env: dict[str, str] | None = None
+                 ) -> tuple[subprocess.Popen[bytes], int]:
     import httpx
 
     port = _free_port()
     proc = subprocess.Popen([sys.executable, "-m", "services.cli", "serve", "--models",
                              str(models), "--port", str(port)], stderr=subprocess.DEVNULL,
-                            start_new_session=True)
+                            start_new_session=True, env={**os.environ, **(env or {})})
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:
         try:
@@ -250,6 +254,7 @@ def in_process(models: Path, grasp: str, bottle: str, states: np.ndarray,
         tb.append(time.perf_counter() - start)
     out["batch_in_process_plans_s"] = BATCH / float(np.median(tb))
 
+    out["choices_ms"] = choices(gm, poses[:BATCH])
     # the route's stages: parse + validate, rows, model + answer fields, serialise; the heap
     # frozen out of the collector as pbdlab serve does it (services/api/server.py)
     gc.collect()
@@ -282,6 +287,57 @@ def in_process(models: Path, grasp: str, bottle: str, states: np.ndarray,
     return out
 
 
+def _median_ms(f: Any, reps: int = 5) -> float:
+    times = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        f()
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times)) * 1e3
+
+
+def choices(gm: Any, poses: list[dict[str, float]]) -> dict[str, list[float]]:
+    """The route's design choices against what they replaced, on one 10,000-pose batch:
+    [chosen, replaced] ms."""
+    import orjson
+    from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+    from services.api.bodies import PlanBatch
+    from services.api.routes.grasp import _rows
+
+    raw = json.dumps({"poses": poses}).encode()
+    bounded = Field(ge=-1e6, le=1e6, allow_inf_nan=False)
+
+    class PoseModel(BaseModel):  # a pose as a model with its norm checked per pose
+        model_config = ConfigDict(extra="forbid", strict=True)
+        x: float = bounded
+        y: float = bounded
+        z: float = bounded
+        qw: float = bounded
+        qx: float = bounded
+        qy: float = bounded
+        qz: float = bounded
+
+        @model_validator(mode="after")
+        def _norm(self) -> PoseModel:
+            if (self.qw ** 2 + self.qx ** 2 + self.qy ** 2 + self.qz ** 2) ** 0.5 < 1e-9:
+                raise ValueError("no orientation")
+            return self
+
+    class BatchModel(BaseModel):
+        model_config = ConfigDict(extra="forbid", strict=True)
+        poses: list[PoseModel]
+
+    obj = orjson.loads(raw)
+    return {
+        "parse: orjson, json": [_median_ms(lambda: orjson.loads(raw)),
+                                _median_ms(lambda: json.loads(raw))],
+        "validate: TypedDict + one norm check, model with a validator per pose": [
+            _median_ms(lambda: _rows(PlanBatch.model_validate(obj).poses, "poses")),
+            _median_ms(lambda: BatchModel.model_validate(obj))],
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--models", type=Path, required=True)
@@ -312,6 +368,13 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         os.killpg(proc.pid, 15)
         proc.wait()
+    # the same batches on a server that leaves its heap to the garbage collector
+    proc, port = start_server(args.models, {"PBDLAB_SERVE_GC_FREEZE": "0"})
+    try:
+        unfrozen_s = asyncio.run(batch_plans(port, args.grasp, poses, args.repeats))
+    finally:
+        os.killpg(proc.pid, 15)
+        proc.wait()
     res = {
         "cpus": os.cpu_count(),
         "step_http_ms": {"p50": float(np.percentile(steps, 50)),
@@ -323,6 +386,7 @@ def main(argv: list[str] | None = None) -> int:
                          "p99": float(np.percentile(plan_ms, 99))},
         "batch_http_plans_s": BATCH / float(np.median(batch_s)),
         "batch_http_ms": float(np.median(batch_s)) * 1e3,
+        "batch_http_ms_heap_not_frozen": float(np.median(unfrozen_s)) * 1e3,
         **base,
     }
     if args.json:
@@ -347,6 +411,13 @@ def main(argv: list[str] | None = None) -> int:
           f"target ≥ {TARGET_BATCH_PLANS_S:,.0f}); in process plan_batch "
           f"{base['batch_in_process_plans_s']:,.0f} plans/s: "
           f"{res['batch_http_plans_s'] / base['batch_in_process_plans_s']:.2f}× of it")
+    print(f"choice, 10,000 poses — the served heap frozen out of the garbage collector, not: "
+          f"{res['batch_http_ms']:.0f} ms a request against "
+          f"{res['batch_http_ms_heap_not_frozen']:.0f} ms "
+          f"({res['batch_http_ms_heap_not_frozen'] / res['batch_http_ms']:.1f}×)")
+    for what, (chosen, replaced) in base["choices_ms"].items():
+        print(f"choice, 10,000 poses — {what}: {chosen:.1f} ms against {replaced:.1f} ms "
+              f"({replaced / chosen:.1f}×)")
     for label, stages in base["stages_ms"].items():
         parts = ", ".join(f"{k} {v:.3f} ms" for k, v in stages.items())
         print(f"where the time goes, {label} (in process): {parts}")

@@ -56,12 +56,13 @@ def _encode(config: ServiceConfig) -> str:
 
 
 def _frozen(app: Any) -> Any:
-    """The app, with everything allocated so far (numpy, scipy, pybullet, the models) moved
-    out of the garbage collector's reach: a 10,000-pose answer builds 30,000 dicts, and
-    every full collection walked that heap too, 4x the time of building them
-    (bench/http_service.py)."""
-    gc.collect()
-    gc.freeze()
+    """The app, with everything allocated so far (numpy, scipy, the models) moved out of the
+    garbage collector's reach: a 10,000-pose answer builds 30,000 dicts, and the full
+    collections they set off walked that heap too; a batch plan took ~1.7x as long
+    (bench/http_service.py compares, with ``PBDLAB_SERVE_GC_FREEZE=0`` on a second server)."""
+    if os.environ.get("PBDLAB_SERVE_GC_FREEZE", "1") != "0":
+        gc.collect()
+        gc.freeze()
     return app
 
 
