@@ -28,7 +28,8 @@ REPO = Path(__file__).resolve().parents[1]
 # Session fixtures that train a model, and the groups of tests that share them: with
 # pytest-xdist's --dist loadgroup every group runs on one worker, so each model is trained
 # once; every other test file is a group of its own (its module fixtures are built once).
-SHARED_MODELS = {"trained_mosaic": "bottle-model", "trained_mimesis": "boxes-model"}
+SHARED_MODELS = {"trained_mosaic": "bottle-model", "trained_mimesis": "boxes-model",
+                 "sphere_grasps": "grasp-model"}
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
@@ -227,6 +228,28 @@ def b1_run(trained_mosaic: TrainedMosaic) -> object:
 
     transport = TransportConfig(listen=(free_loopback_endpoint(),))
     return run_request(RunRequest(model=trained_mosaic.model, bottle="b1", transport=transport))
+
+
+@dataclass(frozen=True)
+class SphereGrasps:
+    data: Path  # grasp dataset of the 5 cm ball: 200 lattice poses, seed 3 (~50 grasps)
+    model: Path  # its grasp model, 4 Gaussians
+
+
+@pytest.fixture(scope="session")
+def sphere_grasps(tmp_path_factory: pytest.TempPathFactory) -> SphereGrasps:
+    """``pbdlab sim grasps --object sphere`` and ``pbdlab train grasp`` in this process: a
+    small grasp model for tests of structure (plans, the service, jobs), not of Table 3.1."""
+    root = tmp_path_factory.mktemp("sphere")
+    data, model = root / "sphere.data", root / "sphere"
+    res = call_cli("sim", "grasps", "--object", "sphere", "--out", str(data), "--n", "200",
+                   "--seed", "3", "--jobs", "1")
+    assert res.returncode == 0, res.stderr
+    assert "feasible grasps/s" in res.stdout
+    res = call_cli("train", "grasp", "--data", str(data), "--out", str(model),
+                   "--components", "4")
+    assert res.returncode == 0, res.stderr
+    return SphereGrasps(data, model)
 
 
 @dataclass(frozen=True)

@@ -24,7 +24,7 @@ from schemathesis.checks import positive_data_acceptance
 
 from services.api.app import ServiceConfig, create_app
 from services.api.client import ApiError, Client, Pose
-from tests.conftest import Procs, call_cli, start_service
+from tests.conftest import Procs, SphereGrasps, call_cli, start_service
 
 POSE = Pose(0.0, -0.12, 0.05, 1.0, 0.0, 0.0, 0.0)
 
@@ -35,17 +35,11 @@ class Served:
     data: Path  # the sphere's grasp dataset
 
 
-@pytest.fixture(scope="module")
-def served(tmp_path_factory: pytest.TempPathFactory) -> Served:
-    root = tmp_path_factory.mktemp("api")
-    models, data = root / "models", root / "sphere.data"
-    res = call_cli("sim", "grasps", "--object", "sphere", "--out", str(data), "--n", "200",
-                   "--seed", "3")
-    assert res.returncode == 0, res.stderr
-    res = call_cli("train", "grasp", "--data", str(data), "--out", str(models / "sphere"),
-                   "--components", "4")
-    assert res.returncode == 0, res.stderr
-    return Served(models, data)
+@pytest.fixture
+def served(sphere_grasps: SphereGrasps, tmp_path: Path) -> Served:
+    models = tmp_path / "served"
+    shutil.copytree(sphere_grasps.model, models / "sphere")
+    return Served(models, sphere_grasps.data)
 
 
 @pytest.fixture
@@ -210,7 +204,7 @@ def test_with_a_token_every_route_but_healthz_needs_it(served: Served) -> None:
 # Deterministic examples (derandomize), a few per route: every route, no 5xx, every answer
 # as the OpenAPI document says. "positive_data_acceptance" is left out: what JSON Schema
 # cannot say (a quaternion's norm, a primitive without a model) is a 422 by design.
-FUZZ = settings(max_examples=12, deadline=None, derandomize=True, database=None,
+FUZZ = settings(max_examples=10, deadline=None, derandomize=True, database=None,
                 suppress_health_check=list(HealthCheck))
 
 

@@ -26,7 +26,7 @@ from services.controller.bottle import RunConfig, Stepper, TurnStepper
 from services.trainer.artifact import read_artifact, write_artifact
 from services.trainer.bottle import BOTTLE_KIND, BOTTLE_VERSION, load_bottle_model
 from services.transport import free_loopback_endpoint
-from tests.conftest import Procs, TrainedMosaic, run_cli, start_service
+from tests.conftest import Procs, TrainedMosaic, call_cli, start_service
 
 # (displacement rad, torque N·m, grip N) of a turn's first ticks, as the robot felt them
 TICKS = [(0.0, 0.0, 2.0), (0.0, 0.05, 2.7), (0.001, 0.2, 4.0), (0.004, 0.45, 6.0),
@@ -164,11 +164,13 @@ def test_run_bottle_over_http_is_the_run_in_process(procs: Procs, b1_run: Any,
                                                     models: Path) -> None:
     """Same seed, same bottle: the same outcome, cycles and dominant modules, to the bit."""
     url = start_service(procs, models)
-    res = run_cli("run", "bottle", "--api", url, "--model", "bottle", "--bottle", "b1",
-                  "--json", "--listen", free_loopback_endpoint(), timeout=300)
+    # in this process (the robot's side starts no processes): the CLI's parser and handler
+    res = call_cli("run", "bottle", "--api", url, "--model", "bottle", "--bottle", "b1",
+                   "--json", "--listen", free_loopback_endpoint())
     assert res.returncode == 0, res.stderr
     remote = json.loads(res.stdout)
     assert remote == json.loads(json.dumps(b1_run.to_json()))
     assert remote["opened"] and remote["dominant_modules"]
-    res = run_cli("run", "bottle", "--api", url, "--model", "nope", "--bottle", "b1")
+    res = call_cli("run", "bottle", "--api", url, "--model", "nope", "--bottle", "b1",
+                   "--listen", free_loopback_endpoint())
     assert res.returncode == 2 and "404" in res.stderr and "Traceback" not in res.stderr

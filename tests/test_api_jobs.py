@@ -6,6 +6,7 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import os
+import shutil
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -17,17 +18,15 @@ from fastapi.testclient import TestClient
 from services.api.app import Service, ServiceConfig, create_app
 from services.api.bodies import JobAnswer, JobList
 from services.api.client import ApiError, Client, Pose
-from tests.conftest import call_cli
+from tests.conftest import SphereGrasps
 
 
-@pytest.fixture(scope="module")
-def data(tmp_path_factory: pytest.TempPathFactory) -> Path:
+@pytest.fixture
+def data(sphere_grasps: SphereGrasps, tmp_path: Path) -> Path:
     """A data folder: ``sphere`` (~50 force-closure grasps of the 5 cm ball) and ``empty``
     (a folder that is no dataset)."""
-    root = tmp_path_factory.mktemp("data")
-    res = call_cli("sim", "grasps", "--object", "sphere", "--out", str(root / "sphere"),
-                   "--n", "200", "--seed", "3", "--jobs", "1")
-    assert res.returncode == 0, res.stderr
+    root = tmp_path / "data"
+    shutil.copytree(sphere_grasps.data, root / "sphere")
     (root / "empty").mkdir()
     return root
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -11,7 +12,7 @@ import numpy as np
 import pytest
 
 from services.sim.grasp.catalogue import compound_path
-from tests.conftest import call_cli, last_line, run_cli
+from tests.conftest import SphereGrasps, call_cli, last_line, run_cli
 
 
 @dataclass(frozen=True)
@@ -23,21 +24,22 @@ class Models:
 
 
 @pytest.fixture(scope="module")
-def models(tmp_path_factory: pytest.TempPathFactory) -> Models:
+def models(tmp_path_factory: pytest.TempPathFactory, sphere_grasps: SphereGrasps) -> Models:
     """``sim grasps`` and ``train grasp``: the cylinder's as a user runs them (their own
-    processes), the sphere's in this process. The plans below check structure, not Table
-    3.1's rates, so the datasets are small (~60 and ~50 grasps for 4 Gaussians)."""
+    processes), the sphere's the session's (in this process). The plans below check
+    structure, not Table 3.1's rates, so the datasets are small (~60 and ~50 grasps for 4
+    Gaussians)."""
     root = tmp_path_factory.mktemp("grasp")
     prims = root / "primitives"
-    for name, n, cli in (("cylinder1", "1200", run_cli), ("sphere", "200", call_cli)):
-        data = root / f"{name}.data"
-        res = cli("sim", "grasps", "--object", name, "--out", str(data), "--n", n,
+    data = root / "cylinder1.data"
+    res = run_cli("sim", "grasps", "--object", "cylinder1", "--out", str(data), "--n", "1200",
                   "--seed", "3")
-        assert res.returncode == 0, res.stderr
-        assert "feasible grasps/s" in res.stdout
-        res = cli("train", "grasp", "--data", str(data), "--out", str(prims / name),
+    assert res.returncode == 0, res.stderr
+    assert "feasible grasps/s" in res.stdout
+    res = run_cli("train", "grasp", "--data", str(data), "--out", str(prims / "cylinder1"),
                   "--components", "4")
-        assert res.returncode == 0, res.stderr
+    assert res.returncode == 0, res.stderr
+    shutil.copytree(sphere_grasps.model, prims / "sphere")
     doc = json.loads(compound_path("novel_object").read_text())
     ball = next(p for p in doc["primitives"] if p["name"] == "sphere1")
     ball.update(name="sphere", a=[0.05, 0.05, 0.05], position=[0.0, 0.0, 0.075 + 0.04])
