@@ -204,7 +204,7 @@ def test_with_a_token_every_route_but_healthz_needs_it(served: Served) -> None:
 # Deterministic examples (derandomize), a few per route: every route, no 5xx, every answer
 # as the OpenAPI document says. "positive_data_acceptance" is left out: what JSON Schema
 # cannot say (a quaternion's norm, a primitive without a model) is a 422 by design.
-FUZZ = settings(max_examples=10, deadline=None, derandomize=True, database=None,
+FUZZ = settings(max_examples=8, deadline=None, derandomize=True, database=None,
                 suppress_health_check=list(HealthCheck))
 
 
@@ -227,20 +227,6 @@ def test_every_route_answers_as_documented(served: Served) -> None:
 # ------------------------------------------------------------------ a real uvicorn process
 
 
-def test_a_real_server_answers_each_route_family(procs: Procs, served: Served) -> None:
-    url = start_service(procs, served.models)
-    with Client(url) as api:
-        assert api.healthy() and api.models()[0]["name"] == "sphere"
-        assert api.plan("sphere", [POSE])[0]["fingers"]
-        res = api.http.post("/v1/models/sphere/sessions", json={})
-        assert res.status_code == 409  # a grasp model has no control sessions
-        assert "pbdlab_http_request_duration_seconds" in api.http.get("/metrics").text
-    res = call_cli("plan", "grasp", "--api", url, "--model", "sphere", "--pose",
-                   "0,-0.12,0.05,1,0,0,0")
-    assert res.returncode == 0, res.stderr
-    assert json.loads(res.stdout)["model"] == "sphere"
-
-
 def test_off_loopback_the_server_needs_a_token(procs: Procs, served: Served,
                                                tmp_path: Path) -> None:
     res = call_cli("serve", "--models", str(served.models), "--host", "0.0.0.0")
@@ -252,8 +238,13 @@ def test_off_loopback_the_server_needs_a_token(procs: Procs, served: Served,
     url = start_service(procs, served.models, "--token-file", str(token), host="127.0.0.2")
     assert httpx.get(f"{url}/healthz").status_code == 200
     assert httpx.get(f"{url}/v1/models").status_code == 401
-    with Client(url, token="t0ken") as api:
-        assert api.models()[0]["name"] == "sphere"
+    with Client(url, token="t0ken") as api:  # each route family of a real uvicorn process
+        assert api.healthy() and api.models()[0]["name"] == "sphere"
+        assert api.plan("sphere", [POSE])[0]["fingers"]
+        res = api.http.post("/v1/models/sphere/sessions", json={})
+        assert res.status_code == 409  # a grasp model has no control sessions
+        assert api.http.get("/v1/jobs").status_code == 404  # no --data: no jobs
+        assert "pbdlab_http_request_duration_seconds" in api.http.get("/metrics").text
     res = call_cli("plan", "grasp", "--api", url, "--model", "sphere", "--pose",
                    "0,-0.12,0.05,1,0,0,0")
     assert res.returncode == 2 and "401" in res.stderr

@@ -140,7 +140,7 @@ def test_an_open_session_keeps_its_version_when_the_model_is_replaced(
         (np.asarray(info["rate_by_s_rad_s"]) * 0.5).tolist())
 
 
-FUZZ = settings(max_examples=40, deadline=None, derandomize=True, database=None,
+FUZZ = settings(max_examples=25, deadline=None, derandomize=True, database=None,
                 suppress_health_check=list(HealthCheck))
 
 

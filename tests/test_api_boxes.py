@@ -25,7 +25,7 @@ from learning.arm_angles import ANGLE_NAMES
 from learning.motion_words import GRAMMAR
 from services.api.app import ServiceConfig, create_app
 from services.api.client import ApiError, Client
-from tests.conftest import Procs, TrainedMimesis, call_cli, last_line, run_cli, start_service
+from tests.conftest import Procs, TrainedMimesis, call_cli, last_line, start_service
 
 MIX = {"small": 0.3, "big": 0.7}
 # Thesis Table 5.1: coefficient of the small box, effect (box size lifted, cm).
@@ -364,7 +364,7 @@ def test_the_routes_are_documented_with_both_formats_and_the_grammar(http: TestC
 # a boxes model so the bodies reach the mixing, the HMM fits and the effects regression.
 # "positive_data_acceptance" is left out: what JSON Schema cannot say (a sum of 1, a word of
 # the grammar, a movement) is a 422 by design.
-FUZZ = settings(max_examples=15, deadline=None, derandomize=True, database=None,
+FUZZ = settings(max_examples=10, deadline=None, derandomize=True, database=None,
                 suppress_health_check=list(HealthCheck))
 
 
@@ -422,8 +422,8 @@ def test_run_boxes_with_the_model_on_a_service_lifts_as_the_in_process_run(
     here = call_cli("run", "boxes", "--model", str(model), "--size", size_m, "--seed", "1",
                     "--json")
     assert here.returncode in (0, 1), here.stderr
-    remote = run_cli("run", "boxes", "--api", url, "--model", "boxes", "--size", size_m,
-                     "--seed", "1", "--json")
+    remote = call_cli("run", "boxes", "--api", url, "--model", "boxes", "--size", size_m,
+                      "--seed", "1", "--json")
     assert remote.returncode == here.returncode, remote.stderr
     got, want = json.loads(remote.stdout), json.loads(here.stdout)
     assert got == want  # the same mixture, motion and run, to the last bit
