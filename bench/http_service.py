@@ -36,7 +36,6 @@ import json
 import os
 import socket
 import subprocess
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -85,29 +84,20 @@ def post(path: str, body: Any) -> bytes:
             f"Content-Length: {len(data)}\r\n\r\n").encode() + data
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def start_server(models: Path, env: dict[str, str] | None = None
                  ) -> tuple[subprocess.Popen[bytes], int]:
-    import httpx
+    from services.api.server import serve_command, wait_until_up
+    from services.transport import free_port
 
-    port = _free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "services.cli", "serve", "--models",
-                             str(models), "--port", str(port)], stderr=subprocess.DEVNULL,
+    port = free_port()
+    proc = subprocess.Popen(serve_command(models, port), stderr=subprocess.DEVNULL,
                             start_new_session=True, env={**os.environ, **(env or {})})
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline:
-        try:
-            if httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=2).status_code == 200:
-                return proc, port
-        except httpx.HTTPError:
-            time.sleep(0.1)
-    proc.kill()
-    raise SystemExit("pbdlab serve did not start")
+    try:
+        wait_until_up(proc, f"http://127.0.0.1:{port}")
+    except Exception:
+        os.killpg(proc.pid, 9)
+        raise
+    return proc, port
 
 
 # ---------------------------------------------------------------------- workloads

@@ -72,10 +72,10 @@ def open_session(cfg: TransportConfig) -> zenoh.Session:
                              f"connect {', '.join(connect) or 'none'}): {first}") from None
 
 
-def free_port() -> int:
-    """A loopback TCP port that was free a moment ago."""
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port at ``host`` (loopback by default) that was free a moment ago."""
     with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
+        sock.bind((host, 0))
         return int(sock.getsockname()[1])
 
 

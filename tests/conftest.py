@@ -20,7 +20,7 @@ from pathlib import Path
 
 import pytest
 
-from services.transport import TransportConfig, free_loopback_endpoint, open_session
+from services.transport import TransportConfig, free_loopback_endpoint, free_port, open_session
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -121,38 +121,46 @@ def call_cli(*args: str) -> CliResult:
     return CliResult(code, out.getvalue(), err.getvalue())
 
 
-def free_port(host: str = "127.0.0.1") -> int:
-    """A TCP port nothing listens on at ``host`` now."""
-    import socket
-
-    with socket.socket() as s:
-        s.bind((host, 0))
-        return int(s.getsockname()[1])
-
-
 def start_service(procs: Procs, models: Path, *args: str, host: str = "127.0.0.1",
                   wait_s: float = 120.0) -> str:
     """``pbdlab serve --models MODELS ARGS`` on a free port at ``host``, as a user starts it;
     its URL once ``/healthz`` answers. ``procs`` ends it."""
-    import time
-
-    import httpx
+    from services.api.server import serve_command, wait_until_up
 
     port = free_port(host)
-    p = procs.start(pbdlab_cmd("serve", "--models", str(models), "--host", host, "--port",
-                               str(port), *args), stderr=subprocess.PIPE)
     url = f"http://{host}:{port}"
-    deadline = time.monotonic() + wait_s
-    while time.monotonic() < deadline:
-        if p.poll() is not None:
-            raise AssertionError(f"pbdlab serve exited {p.returncode}: "
-                                 f"{p.stderr.read().decode() if p.stderr else ''}")
-        try:
-            if httpx.get(f"{url}/healthz", timeout=2.0).status_code == 200:
-                return url
-        except httpx.HTTPError:
-            time.sleep(0.1)
-    raise AssertionError(f"pbdlab serve did not answer at {url} within {wait_s:g} s")
+    wait_until_up(procs.start(serve_command(models, port, *args, host=host),
+                              stderr=subprocess.PIPE), url, wait_s)
+    return url
+
+
+def fuzz(app: object, *, max_examples: int, select: object = None,
+         path_parameters: dict[str, str] | None = None,
+         headers: dict[str, str] | None = None) -> int:
+    """schemathesis over the routes of ``app`` that ``select(operation)`` keeps (all by
+    default), each with ``max_examples`` deterministic examples (derandomize): no 5xx, every
+    answer as the OpenAPI document says. "positive_data_acceptance" is left out: what JSON
+    Schema cannot say (a quaternion's norm, a sum of 1, a word of the grammar) is a 422 by
+    design. Returns how many routes were fuzzed."""
+    import schemathesis
+    from hypothesis import HealthCheck, given, settings
+    from schemathesis.checks import positive_data_acceptance
+
+    schema = schemathesis.openapi.from_asgi("/openapi.json", app)
+    operations = [r.ok() for r in schema.get_all_operations()]
+    operations = [op for op in operations if select is None or select(op)]  # type: ignore[operator]
+    examples = settings(max_examples=max_examples, deadline=None, derandomize=True,
+                        database=None, suppress_health_check=list(HealthCheck))
+    for operation in operations:
+        @given(case=operation.as_strategy())
+        @examples
+        def answers_as_documented(case: schemathesis.Case) -> None:
+            if path_parameters:
+                case.path_parameters = dict(path_parameters)
+            case.call_and_validate(headers=headers, excluded_checks=[positive_data_acceptance])
+
+        answers_as_documented()
+    return len(operations)
 
 
 def last_line(text: str) -> str:

@@ -17,14 +17,11 @@ from pathlib import Path
 import httpx
 import numpy as np
 import pytest
-import schemathesis
 from fastapi.testclient import TestClient
-from hypothesis import HealthCheck, given, settings
-from schemathesis.checks import positive_data_acceptance
 
 from services.api.app import ServiceConfig, create_app
 from services.api.client import ApiError, Client, Pose
-from tests.conftest import Procs, SphereGrasps, call_cli, start_service
+from tests.conftest import Procs, SphereGrasps, call_cli, fuzz, start_service
 
 POSE = Pose(0.0, -0.12, 0.05, 1.0, 0.0, 0.0, 0.0)
 
@@ -201,30 +198,9 @@ def test_with_a_token_every_route_but_healthz_needs_it(served: Served) -> None:
 
 # ------------------------------------------------------------------ schemathesis, in process
 
-# Deterministic examples (derandomize), a few per route: every route, no 5xx, every answer
-# as the OpenAPI document says. "positive_data_acceptance" is left out: what JSON Schema
-# cannot say (a quaternion's norm, a primitive without a model) is a 422 by design.
-FUZZ = settings(max_examples=8, deadline=None, derandomize=True, database=None,
-                suppress_health_check=list(HealthCheck))
-
-
 def test_every_route_answers_as_documented(served: Served) -> None:
     app = create_app(ServiceConfig(served.models, token="fuzz"))
-    schema = schemathesis.openapi.from_asgi("/openapi.json", app)
-    operations = [result.ok() for result in schema.get_all_operations()]
-    assert len(operations) >= 10
-
-    for operation in operations:
-        @given(case=operation.as_strategy())
-        @FUZZ
-        def answers_as_documented(case: schemathesis.Case) -> None:
-            case.call_and_validate(headers={"Authorization": "Bearer fuzz"},
-                                   excluded_checks=[positive_data_acceptance])
-
-        answers_as_documented()
-
-
-# ------------------------------------------------------------------ a real uvicorn process
+    assert fuzz(app, max_examples=8, headers={"Authorization": "Bearer fuzz"}) >= 10
 
 
 def test_off_loopback_the_server_needs_a_token(procs: Procs, served: Served,

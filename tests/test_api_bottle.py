@@ -15,10 +15,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-import schemathesis
 from fastapi.testclient import TestClient
-from hypothesis import HealthCheck, given, settings
-from schemathesis.checks import positive_data_acceptance
 
 from services.api.app import ServiceConfig, create_app
 from services.api.client import ApiError, Client
@@ -26,7 +23,7 @@ from services.controller.bottle import RunConfig, Stepper, TurnStepper
 from services.trainer.artifact import read_artifact, write_artifact
 from services.trainer.bottle import BOTTLE_KIND, BOTTLE_VERSION, load_bottle_model
 from services.transport import free_loopback_endpoint
-from tests.conftest import Procs, TrainedMosaic, call_cli, start_service
+from tests.conftest import Procs, TrainedMosaic, call_cli, fuzz, start_service
 
 # (displacement rad, torque N·m, grip N) of a turn's first ticks, as the robot felt them
 TICKS = [(0.0, 0.0, 2.0), (0.0, 0.05, 2.7), (0.001, 0.2, 4.0), (0.004, 0.45, 6.0),
@@ -140,24 +137,13 @@ def test_an_open_session_keeps_its_version_when_the_model_is_replaced(
         (np.asarray(info["rate_by_s_rad_s"]) * 0.5).tolist())
 
 
-FUZZ = settings(max_examples=25, deadline=None, derandomize=True, database=None,
-                suppress_health_check=list(HealthCheck))
-
-
 def test_the_step_route_under_schemathesis_on_a_live_session(models: Path) -> None:
     app = create_app(ServiceConfig(models))
-    schema = schemathesis.openapi.from_asgi("/openapi.json", app)
     with TestClient(app) as http:
         sid = http.post("/v1/models/bottle/sessions", json={}).json()["id"]
-    operation = schema["/v1/models/{name}/sessions/{sid}/step"]["POST"]
-
-    @given(case=operation.as_strategy())
-    @FUZZ
-    def answers_as_documented(case: schemathesis.Case) -> None:
-        case.path_parameters = {"name": "bottle", "sid": sid}
-        case.call_and_validate(excluded_checks=[positive_data_acceptance])
-
-    answers_as_documented()
+    step = "/v1/models/{name}/sessions/{sid}/step"
+    assert fuzz(app, max_examples=25, select=lambda op: op.path == step,
+                path_parameters={"name": "bottle", "sid": sid}) == 1
 
 
 def test_run_bottle_over_http_is_the_run_in_process(procs: Procs, b1_run: Any,

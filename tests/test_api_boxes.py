@@ -16,16 +16,13 @@ from typing import Any
 
 import numpy as np
 import pytest
-import schemathesis
 from fastapi.testclient import TestClient
-from hypothesis import HealthCheck, given, settings
-from schemathesis.checks import positive_data_acceptance
 
 from learning.arm_angles import ANGLE_NAMES
 from learning.motion_words import GRAMMAR
 from services.api.app import ServiceConfig, create_app
 from services.api.client import ApiError, Client
-from tests.conftest import Procs, TrainedMimesis, call_cli, last_line, start_service
+from tests.conftest import Procs, TrainedMimesis, call_cli, fuzz, last_line, start_service
 
 MIX = {"small": 0.3, "big": 0.7}
 # Thesis Table 5.1: coefficient of the small box, effect (box size lifted, cm).
@@ -360,29 +357,11 @@ def test_the_routes_are_documented_with_both_formats_and_the_grammar(http: TestC
     assert GRAMMAR.splitlines()[-1] in ops["command"]["description"]
 
 
-# Deterministic examples (derandomize), as tests/test_api.py fuzzes every route, but against
-# a boxes model so the bodies reach the mixing, the HMM fits and the effects regression.
-# "positive_data_acceptance" is left out: what JSON Schema cannot say (a sum of 1, a word of
-# the grammar, a movement) is a 422 by design.
-FUZZ = settings(max_examples=10, deadline=None, derandomize=True, database=None,
-                suppress_health_check=list(HealthCheck))
-
-
 def test_the_boxes_routes_answer_as_documented_under_fuzzing(models: Path) -> None:
+    # against a boxes model, so the bodies reach the mixing, the HMM fits and the regression
     app = create_app(ServiceConfig(models))
-    schema = schemathesis.openapi.from_asgi("/openapi.json", app)
-    operations = [r.ok() for r in schema.get_all_operations()]
-    boxes = [op for op in operations if "boxes" in (op.tags or [])]
-    assert len(boxes) == 4
-
-    for operation in boxes:
-        @given(case=operation.as_strategy())
-        @FUZZ
-        def answers_as_documented(case: schemathesis.Case) -> None:
-            case.path_parameters = {"name": "boxes"}
-            case.call_and_validate(excluded_checks=[positive_data_acceptance])
-
-        answers_as_documented()
+    assert fuzz(app, max_examples=10, select=lambda op: "boxes" in (op.tags or []),
+                path_parameters={"name": "boxes"}) == 4
 
 
 def _estimated_size_table(model: Path) -> str:

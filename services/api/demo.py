@@ -11,9 +11,7 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
-import sys
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -21,42 +19,26 @@ from pathlib import Path
 
 from learning.errors import PbdlabError
 from services.api.client import Client, Pose
+from services.api.server import serve_command, wait_until_up
 from services.app.progress import Progress, silent
+from services.transport import free_port
 
 __all__ = ["RETRAINED", "service_step", "started"]
 
 RETRAINED = "cylinder-retrained"  # the model the demo's training job writes
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 @contextmanager
 def started(models: Path, data: Path | None = None, wait_s: float = 120.0) -> Iterator[str]:
     """``pbdlab serve`` on a free loopback port; its URL while the block runs."""
-    port = _free_port()
-    cmd = [sys.executable, "-m", "services.cli", "serve", "--models", str(models), "--port",
-           str(port)]
-    if data is not None:
-        cmd += ["--data", str(data)]
-    proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, start_new_session=True)
-    url = f"http://127.0.0.1:{port}"
+    port = free_port()
+    args = ["--data", str(data)] if data is not None else []
+    proc = subprocess.Popen(serve_command(models, port, *args), stdin=subprocess.DEVNULL,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            start_new_session=True)
     try:
-        with Client(url, timeout_s=10.0) as probe:
-            deadline = time.monotonic() + wait_s
-            while not probe.healthy():
-                if proc.poll() is not None:
-                    err = proc.stderr.read().decode() if proc.stderr else ""
-                    raise PbdlabError(f"pbdlab serve exited {proc.returncode}: "
-                                      f"{err.strip().splitlines()[-1:]}")
-                if time.monotonic() > deadline:
-                    raise PbdlabError(f"pbdlab serve did not answer at {url} in {wait_s:g} s")
-                time.sleep(0.1)
-        yield url
+        wait_until_up(proc, f"http://127.0.0.1:{port}", wait_s)
+        yield f"http://127.0.0.1:{port}"
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGTERM)

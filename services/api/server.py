@@ -14,14 +14,17 @@ import ipaddress
 import json
 import os
 import socket
+import subprocess
+import sys
+import time
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-from learning.errors import ParameterError
+from learning.errors import ParameterError, PbdlabError
 from services.api.app import ServiceConfig, create_app
 
-__all__ = ["app_from_env", "is_loopback", "serve"]
+__all__ = ["app_from_env", "is_loopback", "serve", "serve_command", "wait_until_up"]
 
 ENV = "PBDLAB_SERVE_CONFIG"
 
@@ -88,3 +91,30 @@ def serve(config: ServiceConfig, *, host: str = "127.0.0.1", port: int = 8000,
         uvicorn.run("services.api.server:app_from_env", factory=True, workers=workers, **kw)
     else:
         uvicorn.run(_frozen(create_app(config)), **kw)
+
+
+def serve_command(models: Path, port: int, *args: str, host: str = "127.0.0.1") -> list[str]:
+    """``pbdlab serve --models MODELS --host HOST --port PORT ARGS`` for a subprocess."""
+    return [sys.executable, "-m", "services.cli", "serve", "--models", str(models), "--host",
+            host, "--port", str(port), *args]
+
+
+def wait_until_up(proc: subprocess.Popen[bytes], url: str, wait_s: float = 120.0) -> None:
+    """Return once ``url``/healthz answers; one line if the process exits or ``wait_s``
+    passes first (the process's last stderr line, when it was piped)."""
+    import httpx
+
+    deadline = time.monotonic() + wait_s
+    while True:
+        if proc.poll() is not None:
+            err = proc.stderr.read().decode(errors="replace") if proc.stderr else ""
+            last = err.strip().splitlines()[-1:] or [""]
+            raise PbdlabError(f"pbdlab serve exited {proc.returncode}: {last[0]}")
+        try:
+            if httpx.get(f"{url}/healthz", timeout=2.0).status_code == 200:
+                return
+        except httpx.HTTPError:
+            pass
+        if time.monotonic() > deadline:
+            raise PbdlabError(f"pbdlab serve did not answer at {url} within {wait_s:g} s")
+        time.sleep(0.1)

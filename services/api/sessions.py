@@ -59,7 +59,9 @@ class SessionTable:
         self._lock = threading.Lock()
 
     def __len__(self) -> int:
+        """Sessions open (idle ones past the timeout are closed first)."""
         with self._lock:
+            self._sweep(time.monotonic())
             return len(self._open)
 
     def _sweep(self, now: float) -> None:
@@ -95,10 +97,15 @@ class SessionTable:
         return session
 
     def get(self, sid: str, model: str) -> Session:
+        """The open session ``sid`` of ``model``; a step's hot path, so only this session's
+        idle time is checked (the others are swept when a session opens)."""
         now = time.monotonic()
         with self._lock:
-            self._sweep(now)
             session = self._open.get(sid)
+            if session is not None and now - session.last_used > self.idle_timeout_s:
+                del self._open[sid]
+                self._expired[sid] = None
+                session = None
             if session is None or session.model != model:
                 if sid in self._expired:
                     raise NotFound(f"session {sid}: expired after {self.idle_timeout_s:g} s "

@@ -133,17 +133,23 @@ class CompoundPlanner:
 def combine(doc: Any, models: dict[str, Any], where: str = "object") -> Any:
     """The compound object ``doc`` (its JSON, parsed) planned with the primitives' fitted
     grasp models, by primitive name (Eq. 3.29); no retraining."""
-    from learning.compound_grasp import CompoundGraspModel
     from learning.superquadric import parse_compound
 
     try:
         prims = parse_compound(doc)
     except ValueError as exc:
         raise ParameterError(f"{where}: {exc}") from None
-    missing = sorted({p.name for p in prims} - set(models))
+    return _combined(prims, models, where)
+
+
+def _combined(prims: list[Any], models: dict[str, Any], where: str) -> Any:
+    from learning.compound_grasp import CompoundGraspModel
+
+    names = {p.name for p in prims}
+    missing = sorted(names - set(models))
     if missing:
         raise ParameterError(f"{where}: no grasp model for primitive {missing[0]!r}")
-    return CompoundGraspModel().fit(prims, {n: models[n] for n in {p.name for p in prims}})
+    return CompoundGraspModel().fit(prims, {n: models[n] for n in names})
 
 
 def compound_planner(object_path: Path, primitives: Path,
@@ -153,8 +159,7 @@ def compound_planner(object_path: Path, primitives: Path,
     from learning.superquadric import parse_compound
 
     try:
-        doc = json.loads(Path(object_path).read_text())
-        prims = parse_compound(doc)
+        prims = parse_compound(json.loads(Path(object_path).read_text()))
     except OSError as exc:
         raise ParameterError(f"{object_path}: {exc.strerror or exc}") from None
     except ValueError as exc:
@@ -166,7 +171,7 @@ def compound_planner(object_path: Path, primitives: Path,
             raise ParameterError(f"{folder}: no model for primitive {name!r} (train one with "
                                  f"pbdlab train grasp)")
         models[name] = store.load(folder, "grasp").model
-    return CompoundPlanner(combine(doc, models, str(object_path)), Path(object_path),
+    return CompoundPlanner(_combined(prims, models, str(object_path)), Path(object_path),
                            len(prims))
 
 

@@ -12,6 +12,8 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import Response
 
+from learning.grasp import pose_to_q
+from learning.rotations import quat_to_o6_one
 from services.api.app import service
 from services.api.bodies import (
     MIN_QUAT_NORM,
@@ -59,9 +61,6 @@ def _fingers(theta: list[float]) -> dict[str, float]:
 def _plans(planner: Any, P: np.ndarray) -> list[dict[str, Any]]:
     """§3.2.3 for the rows (one pose: ``plan``, no array overhead; more: ``plan_batch``, one
     pass); per pose the answer's fields, built as dict literals in one comprehension."""
-    from learning.grasp import pose_to_q
-    from learning.rotations import quat_to_o6_one
-
     if len(P) == 1:
         x, y, z, *quat = P[0].tolist()
         one = planner.plan(np.array([x, y, z, *quat_to_o6_one(*quat)]))
