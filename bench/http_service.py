@@ -210,9 +210,7 @@ def in_process(models: Path, grasp: str, bottle: str, states: np.ndarray,
 
     out: dict[str, Any] = {}
     bm = load_bottle_model(models / bottle)
-    stepper = TurnStepper(bm.fresh(), RunConfig(turn_rad=bm.turn_rad,
-                                                rate_by_s_rad_s=bm.rate_by_s_rad_s,
-                                                grip_per_torque=bm.grip_per_torque))
+    stepper = TurnStepper(bm.fresh(), RunConfig.of(bm))
     step_us = []
     for i in range(5000):
         s, tau, grip = states[i % len(states)]

@@ -45,9 +45,7 @@ def api(models: Path) -> Iterator[Client]:
 
 def _local(folder: Path) -> TurnStepper:
     model = load_bottle_model(folder)
-    cfg = RunConfig(turn_rad=model.turn_rad, rate_by_s_rad_s=model.rate_by_s_rad_s,
-                    grip_per_torque=model.grip_per_torque)
-    return TurnStepper(model.fresh(), cfg)
+    return TurnStepper(model.fresh(), RunConfig.of(model))
 
 
 def _ticks(stepper: Stepper) -> list[tuple[tuple[float, float], list[float], bool]]:

@@ -57,9 +57,7 @@ def test_one_gmm_baseline_stops_on_the_glass_bottle_it_cannot_explain(
 
 def test_a_glued_cap_is_never_reported_open(trained_mosaic: TrainedMosaic) -> None:
     model = load_bottle_model(trained_mosaic.model)
-    cfg = RunConfig(turn_rad=model.turn_rad, rate_by_s_rad_s=model.rate_by_s_rad_s,
-                    grip_per_torque=model.grip_per_torque, min_cycles=1, max_cycles=2,
-                    max_turn_s=2.0)
+    cfg = RunConfig.of(model, min_cycles=1, max_cycles=2, max_turn_s=2.0)
     with BottleWorld(WorldConfig("b1", friction_scale=10.0)) as world:
         result = run_bottle(world, model.fresh(), cfg, bottle="b1")
     assert not result.opened
@@ -89,6 +87,7 @@ def test_cli_prints_json_records_the_run_and_writes_rerun(trained_mosaic: Traine
     for stream in ("robot/state", "robot/command", "ft/wrench", "robot/mosaic"):
         assert counts[f"pbd/robot1/{stream}"] == ticks
     assert {"session", "device/robot", "recording_stats"} <= meta
+    _replays_to_the_recorded_commands(out, trained_mosaic.model, ticks)
     assert rrd.stat().st_size > 10_000
     verify = shutil.which("rerun")
     if verify:
@@ -96,6 +95,25 @@ def test_cli_prints_json_records_the_run_and_writes_rerun(trained_mosaic: Traine
 
         assert subprocess.run([verify, "rrd", "verify", str(rrd)], capture_output=True,
                               timeout=120).returncode == 0
+
+
+def _replays_to_the_recorded_commands(run: Path, model: Path, ticks: int) -> None:
+    """The recorded states through a fresh controller of the same model give the recorded
+    commands and responsibilities exactly; a changed model departs, and says where."""
+    import dataclasses
+
+    from services.controller.replay import replay_run
+
+    same = replay_run(run, model)
+    assert len(same.t_s) == ticks and same.turn.max() == same.turn[-1] >= 1
+    assert same.first_divergence(0.0) is None
+    assert same.max_command_error == 0.0 and same.max_responsibility_error == 0.0
+    loaded = load_bottle_model(model)
+    changed = replay_run(run, dataclasses.replace(loaded, grip_per_torque=loaded.grip_per_torque
+                                                  + 0.5))
+    first = changed.first_divergence(1e-9)
+    assert first is not None and changed.max_command_error > 1e-6
+    assert np.all(changed.command[:first] == same.command[:first])
 
 
 @pytest.mark.parametrize("damage", ["missing", "version", "tampered"])

@@ -77,8 +77,7 @@ class SessionTable:
         """A fresh controller on ``entry``'s loaded bottle model."""
         model = entry.model
         ctl = copy.copy(model.single if single else model.controller)  # its own filter state
-        cfg = RunConfig(turn_rad=model.turn_rad, rate_by_s_rad_s=model.rate_by_s_rad_s,
-                        grip_per_torque=model.grip_per_torque)
+        cfg = RunConfig.of(model)
         cfg = dataclasses.replace(
             cfg, max_torque_nm=min(cfg.max_torque_nm, max_torque_nm or cfg.max_torque_nm),
             max_grip_n=min(cfg.max_grip_n, max_grip_n or cfg.max_grip_n))

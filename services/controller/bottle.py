@@ -53,6 +53,13 @@ class RunConfig:
     max_torque_nm: float = 4.5  # the hand's limits: what it may ever be told to do
     max_grip_n: float = 100.0
 
+    @classmethod
+    def of(cls, model: Any, **overrides: Any) -> RunConfig:
+        """The run configuration a trained bottle model (``services.trainer.bottle``) gives:
+        its turn, demonstrated rate and grip coupling; ``overrides`` for the other fields."""
+        return cls(turn_rad=model.turn_rad, rate_by_s_rad_s=model.rate_by_s_rad_s,
+                   grip_per_torque=model.grip_per_torque, **overrides)
+
     def rate_rad_s(self, s_rad: float) -> float:
         """The demonstrated turning rate at displacement ``s_rad`` (0 past the turn)."""
         rates = np.asarray(self.rate_by_s_rad_s, dtype=float)

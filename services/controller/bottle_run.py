@@ -106,8 +106,7 @@ def run_request(req: RunRequest, *, loaded: BottleModel | None = None,
     if controller is None:
         model = loaded if loaded is not None else load_bottle_model(req.model)
         ctl = model.fresh(single=req.single)
-        cfg = RunConfig(turn_rad=model.turn_rad, rate_by_s_rad_s=model.rate_by_s_rad_s,
-                        grip_per_torque=model.grip_per_torque, max_cycles=req.max_cycles)
+        cfg = RunConfig.of(model, max_cycles=req.max_cycles)
     else:
         ctl, cfg = controller[0], replace(controller[1], max_cycles=req.max_cycles)
     names = ctl.names_ if isinstance(ctl, MosaicController) else ctl.names
