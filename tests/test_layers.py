@@ -57,6 +57,8 @@ RULES = [
     ("services/sensors", ("services.app", "services.cli", "bench")),
     ("services/trainer", ("services.app", "services.cli", "services.controller", "bench")),
     ("services/controller", ("services.app", "services.cli", "bench")),
+    ("services/replay", ("services.app", "services.cli", "services.api", "services.trainer",
+                         "services.controller", "bench")),
     ("services/app", ("services.cli", "services.api", "bench")),
     ("services/api", ("services.cli", "bench")),
 ]

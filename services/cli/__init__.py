@@ -16,7 +16,7 @@ from learning.errors import PbdlabError
 __all__ = ["build_parser", "main"]
 
 GROUPS = ("demo", "sensors", "record", "recover", "collect", "align", "train", "run", "sim",
-          "plan", "bench", "boxes", "view", "serve")
+          "plan", "bench", "boxes", "view", "serve", "replay")
 
 
 class Parser(argparse.ArgumentParser):

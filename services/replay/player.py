@@ -1,0 +1,330 @@
+"""Publishing a :class:`~services.replay.schedule.Schedule` onto zenoh with its recorded timing.
+
+Publishers are declared as the devices declare theirs (reliable, congestion control BLOCK),
+one per key and encoding. The recorder's ``@info`` questions are answered from the file.
+Before the recorded STOP goes out, every recorder that was listening when the replay began
+must have filed everything published so far, and after it the STOP itself (the rig's drain
+handshake, :func:`services.sensors.rig.run_rig`): a recorder with ``until_stop`` then ends
+with the whole replay in its file, and no sample is left in flight when this session closes.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import zenoh
+
+import schemas
+from recorder.capture import received_counts
+from services.replay.schedule import NOT_AN_EVENT, ReplayConfig, ReplayError, Schedule
+from services.sensors.player import wait_matching
+
+__all__ = ["PlayResult", "declare_publisher", "play"]
+
+SLEEP_AHEAD_NS = 500_000  # sleep only when more than 0.5 ms ahead of the schedule
+LONG_SLEEP_NS = 200_000_000  # a longer wait is slept in slices, reporting between them
+RECORDER_DISCOVERY_S = 3.0  # as the rig: a matched recorder's status queryable may lag
+INTERRUPT_DRAIN_S = 5.0
+UNRELATED_RECORDER_S = 3.0  # a recorder that filed none of the replayed keys by then
+_STOP = schemas.SessionEvent.STOP
+_START = schemas.SessionEvent.START
+
+Status = Callable[[str, int, int], None]  # (text, messages done, messages in all)
+
+
+@dataclass
+class PlayResult:
+    """What was published, how fast, and who held the drain handshake."""
+
+    published: dict[str, int] = field(default_factory=dict)  # per key, every loop
+    bytes: int = 0
+    publish_s: float = 0.0  # wall time from the first put to the last
+    wall_s: float = 0.0  # all of it: waiting for subscribers, publishing, draining
+    recorded_s: float = 0.0  # recorded time played (the window's span, times the loops)
+    loops: int = 0
+    recorders: int = 0  # recorders found listening when the replay began
+    unmatched: list[str] = field(default_factory=list)  # keys without a subscriber
+    interrupted: bool = False
+
+    @property
+    def messages(self) -> int:
+        return sum(self.published.values())
+
+    @property
+    def speed(self) -> float:
+        """Recorded seconds per wall second while publishing (inf for a single instant)."""
+        return self.recorded_s / self.publish_s if self.publish_s > 0 else float("inf")
+
+
+def play(session: zenoh.Session, sched: Schedule, cfg: ReplayConfig,
+         status: Status | None = None, stop: threading.Event | None = None) -> PlayResult:
+    """Publish ``sched`` ``cfg.loop`` times on ``session``; KeyboardInterrupt or a set ``stop``
+    end it early (a session that was started gets an interrupted STOP)."""
+    t_begin = time.monotonic()
+    pubs: dict[tuple[str, str], zenoh.Publisher] = {}
+    queryables = [session.declare_queryable(key, _reply_json(reply))
+                  for key, reply in sched.queryables.items()]
+    try:
+        for st in sched.streams:
+            if (st.key, st.encoding) not in pubs:
+                pubs[(st.key, st.encoding)] = declare_publisher(session, st.key, st.encoding)
+        res = PlayResult()
+        res.unmatched = _wait_subscribers(pubs, cfg.wait_subscribers_s)
+        baseline = _recorders(session, len(res.unmatched) < len(pubs))
+        res.recorders = len(baseline)
+        runner = _Runner(session, sched, cfg, pubs, baseline, res, status, stop)
+        try:
+            runner.run()
+        except KeyboardInterrupt:
+            res.interrupted = True
+        if res.interrupted:
+            runner.close_sessions()
+        res.wall_s = time.monotonic() - t_begin
+        return res
+    finally:
+        for q in queryables:
+            q.undeclare()
+        for p in pubs.values():
+            p.undeclare()
+
+
+def declare_publisher(session: zenoh.Session, key: str, encoding: str) -> zenoh.Publisher:
+    """As the devices declare theirs (services.sensors.player.declare_publisher)."""
+    return session.declare_publisher(key, encoding=encoding,
+                                     congestion_control=zenoh.CongestionControl.BLOCK,
+                                     reliability=zenoh.Reliability.RELIABLE)
+
+
+def _reply_json(reply: dict[str, object]) -> Callable[[zenoh.Query], None]:
+    text = json.dumps(reply)
+
+    def on_query(q: zenoh.Query) -> None:
+        q.reply(q.key_expr, text, encoding=zenoh.Encoding.APPLICATION_JSON)
+
+    return on_query
+
+
+def _wait_subscribers(pubs: dict[tuple[str, str], zenoh.Publisher], timeout_s: float
+                      ) -> list[str]:
+    """Wait up to ``timeout_s`` for a subscriber on every key; the keys still without one.
+
+    Raises ReplayError when none has one (publishing then would reach nobody)."""
+    if timeout_s > 0:
+        wait_matching(list(pubs.values()), timeout_s)
+    # zenoh's stubs type matching_status as bool; it is a MatchingStatus object
+    unmatched = sorted({k for (k, _), p in pubs.items()
+                        if not p.matching_status.matching})  # type: ignore[attr-defined]
+    if timeout_s > 0 and len(unmatched) == len({k for k, _ in pubs}):
+        raise ReplayError(f"no subscriber on any of the {len(unmatched)} keys to replay "
+                          f"(e.g. {unmatched[0]}) after {timeout_s:g} s")
+    return unmatched
+
+
+def _recorders(session: zenoh.Session, expect_one: bool) -> dict[str, dict[str, int]]:
+    """What every recorder on the network has filed so far, by recorder id (as the rig)."""
+    deadline = time.monotonic() + (RECORDER_DISCOVERY_S if expect_one else 0.0)
+    while True:
+        found = received_counts(session)
+        if found or time.monotonic() >= deadline:
+            return found
+        time.sleep(0.05)
+
+
+def _drain(session: zenoh.Session, baseline: dict[str, dict[str, int]],
+           sent: dict[str, int], timeout_s: float) -> None:
+    """Wait until each recorder of ``baseline`` still there filed ``sent`` more per key.
+
+    A recorder is held to the keys it records, those it has filed at least one sample of
+    (one link delivers in order, so a key it lacks while it has the others is not one it
+    records). One that has filed none of ``sent`` is waited for ``UNRELATED_RECORDER_S``,
+    then taken for a recorder of other keys.
+    """
+    deadline = time.monotonic() + timeout_s
+    unrelated_at = time.monotonic() + UNRELATED_RECORDER_S
+    while baseline:
+        now = received_counts(session)
+        lagging = []
+        for zid, base in baseline.items():
+            got = now.get(zid)
+            if got is None:
+                continue  # that recorder has finished
+            known = [k for k in sent if k in got]
+            if not known:
+                if time.monotonic() < unrelated_at:
+                    lagging.append((zid, next(iter(sent)), 0, next(iter(sent.values()))))
+                continue
+            lagging += [(zid, k, got[k] - base.get(k, 0), sent[k]) for k in known
+                        if got[k] - base.get(k, 0) < sent[k]]
+        if not lagging:
+            return
+        if time.monotonic() > deadline:
+            zid, key, n_got, n = lagging[0]
+            raise ReplayError(f"recorder {zid} filed {n_got} of {n} replayed samples of "
+                              f"{key} within {timeout_s:g} s")
+        time.sleep(0.02)
+
+
+class _Runner:
+    """One replay's publishing loop and its bookkeeping.
+
+    Counts are positions: ``loop`` whole loops and ``pos`` messages of the current one have
+    been put, so the loop itself does nothing per message but pace and put.
+    """
+
+    def __init__(self, session: zenoh.Session, sched: Schedule, cfg: ReplayConfig,
+                 pubs: dict[tuple[str, str], zenoh.Publisher],
+                 baseline: dict[str, dict[str, int]], res: PlayResult, status: Status | None,
+                 stop: threading.Event | None) -> None:
+        self.session, self.sched, self.cfg, self.res = session, sched, cfg, res
+        self.baseline, self.status, self.stop = baseline, status, stop
+        self.stream_pub = [pubs[(st.key, st.encoding)] for st in sched.streams]
+        self.keys = [st.key for st in sched.streams]
+        self.totals = np.bincount(sched.stream, minlength=len(sched.streams))
+        self.loop = self.pos = 0
+        self.extra: dict[str, int] = {}  # interrupted STOPs, which the file does not hold
+        self.open: dict[int, schemas.SessionEvent] = {}  # stream -> START not yet stopped
+        self.events_sent: dict[int, int] = {}
+        self.next_status = 0
+        self.base = 0  # perf_counter_ns of the current loop's recorded time zero
+
+    def counts(self) -> dict[str, int]:
+        """Messages put so far per key, every loop."""
+        per_stream = self.totals * self.loop + np.bincount(
+            self.sched.stream[: self.pos], minlength=len(self.totals))
+        out = dict(self.extra)
+        for key, n in zip(self.keys, per_stream.tolist(), strict=True):
+            if n:
+                out[key] = out.get(key, 0) + n
+        return out
+
+    def run(self) -> None:
+        sched, cfg, res = self.sched, self.cfg, self.res
+        n = len(sched)
+        self.payloads = [sched.payload(i) for i in range(n)]
+        self.puts = [self.stream_pub[w].put for w in sched.stream.tolist()]
+        self.due = (sched.t_ns / cfg.speed).astype(np.int64).tolist() if cfg.speed > 0 else None
+        events = np.flatnonzero(sched.kind != NOT_AN_EVENT).tolist()
+        t_first = time.perf_counter_ns()
+        try:
+            for loop in range(cfg.loop):
+                self.loop, self.pos = loop, 0
+                self.base = time.perf_counter_ns()
+                self.next_status = self.base + int(cfg.status_interval_s * 1e9)
+                start = 0
+                for e in [*events, n]:
+                    if not self._plain(start, e):
+                        return
+                    if e < n:
+                        self._event(e)
+                    start = e + 1
+                self.loop, self.pos = loop + 1, 0
+                res.loops = loop + 1
+                res.publish_s = (time.perf_counter_ns() - t_first) / 1e9
+                self._drained()
+        finally:
+            if self.pos:  # cut short: the time played and the wall time so far
+                res.publish_s = (time.perf_counter_ns() - t_first) / 1e9
+            part = float(sched.t_ns[self.pos - 1] - sched.t_ns[0]) / 1e9 if self.pos else 0.0
+            res.recorded_s = sched.span_s * self.loop + part
+            res.published = self.counts()
+            per_loop = int(sched.length.sum())
+            res.bytes = per_loop * self.loop + int(sched.length[: self.pos].sum())
+
+    def _plain(self, a: int, b: int) -> bool:
+        """Put messages a..b-1 (no session event among them); False when told to stop."""
+        puts, payloads, atts, due = self.puts, self.payloads, self.sched.attachments, self.due
+        clock, sleep = time.perf_counter_ns, time.sleep
+        block = 1024 if due is None else 1  # between checks of ``stop`` and the status
+        k = a
+        try:
+            for j in range(a, b, block):
+                end = min(j + block, b)
+                k = j
+                if due is None:
+                    for k in range(j, end):
+                        puts[k](payloads[k], attachment=atts[k])
+                else:
+                    for k in range(j, end):
+                        ahead = self.base + due[k] - clock()
+                        if ahead > LONG_SLEEP_NS:
+                            self.pos = k
+                            if not self._wait(due[k]):
+                                return False
+                        elif ahead > SLEEP_AHEAD_NS:
+                            sleep(ahead / 1e9)
+                        puts[k](payloads[k], attachment=atts[k])
+                self.pos = end
+                if not self._tick():
+                    return False
+        except KeyboardInterrupt:
+            self.pos = k  # k may or may not have gone out: count it as not
+            raise
+        return True
+
+    def _wait(self, due_ns: int) -> bool:
+        """Sleep through a long gap of the recording, reporting; False when told to stop."""
+        while (ahead := self.base + due_ns - time.perf_counter_ns()) > SLEEP_AHEAD_NS:
+            time.sleep(min(ahead, LONG_SLEEP_NS) / 1e9)
+            if not self._tick():
+                return False
+        return True
+
+    def _tick(self) -> bool:
+        if self.stop is not None and self.stop.is_set():
+            self.res.interrupted = True
+            return False
+        now = time.perf_counter_ns()
+        if self.status is not None and now >= self.next_status:
+            sched, n = self.sched, len(self.sched)
+            done = self.loop * n + self.pos
+            played = sched.t_ns[self.pos - 1] / 1e9 if self.pos else 0.0
+            self.status(f"{played:7.1f} of {sched.span_s:.1f} s  {done} msgs  "
+                        f"loop {self.loop + 1}/{self.cfg.loop}", done, n * self.cfg.loop)
+            self.next_status = now + int(self.cfg.status_interval_s * 1e9)
+        return True
+
+    def _event(self, i: int) -> None:
+        """Put session event i; around a STOP, the drain handshake."""
+        kind = int(self.sched.kind[i])
+        if self.due is not None:
+            self.pos = i
+            self._wait(self.due[i])
+        if kind == _STOP:
+            self.base += self._drained()  # the schedule resumes where it was
+        w = int(self.sched.stream[i])
+        self.puts[i](self.payloads[i], attachment=self.sched.attachments[i])
+        self.pos = i + 1
+        self.events_sent[w] = self.events_sent.get(w, 0) + 1
+        if kind == _START:
+            self.open[w] = schemas.SessionEvent.FromString(self.payloads[i])
+        elif kind == _STOP:
+            self.open.pop(w, None)
+            self.base += self._drained()
+
+    def _drained(self) -> int:
+        """Run the drain handshake; the ns it took."""
+        t0 = time.perf_counter_ns()
+        _drain(self.session, self.baseline, self.counts(), self.cfg.delivery_timeout_s)
+        return time.perf_counter_ns() - t0
+
+    def close_sessions(self) -> None:
+        """An interrupted STOP for every session whose START went out, as the rig sends one."""
+        for w, start in list(self.open.items()):
+            ev = schemas.SessionEvent()
+            ev.CopyFrom(start)
+            ev.kind, ev.note = _STOP, "interrupted"
+            ev.seq, ev.stamp_ns = start.seq + self.events_sent.get(w, 1), time.time_ns()
+            self.stream_pub[w].put(ev.SerializeToString(),
+                                   attachment=schemas.pack_attachment(ev.seq, ev.stamp_ns))
+            self.extra[self.keys[w]] = self.extra.get(self.keys[w], 0) + 1
+        self.open.clear()
+        self.res.published = self.counts()
+        try:
+            _drain(self.session, self.baseline, self.res.published, INTERRUPT_DRAIN_S)
+        except ReplayError:
+            pass  # interrupted: what reached the recorders is what they keep
