@@ -28,16 +28,42 @@ INFO_TIMEOUT_S = 2.0
 RECORDER_KEY = "pbd/@recorder"  # + "/<zenoh id>": each recorder's status queryable
 
 
-def received_counts(session: zenoh.Session, timeout_s: float = 2.0) -> dict[str, dict[str, int]]:
-    """Per recorder on the network (by zenoh id), samples filed so far per key."""
-    out: dict[str, dict[str, int]] = {}
+@dataclass(frozen=True)
+class Filed:
+    """What one recorder on the network has filed: samples per key, and the key expression
+    it records (None from a recorder that does not say)."""
+
+    received: dict[str, int]
+    keys: str | None = None
+
+    def records(self, key: str) -> bool:
+        """Whether this recorder subscribes to ``key`` (True when it does not say what)."""
+        if self.keys is None:
+            return True
+        try:
+            return zenoh.KeyExpr(self.keys).intersects(zenoh.KeyExpr(key))
+        except zenoh.ZError:
+            return True
+
+
+def recorders_filed(session: zenoh.Session, timeout_s: float = 2.0) -> dict[str, Filed]:
+    """Per recorder on the network (by zenoh id), what it has filed so far."""
+    out: dict[str, Filed] = {}
     for reply in session.get(f"{RECORDER_KEY}/*", timeout=timeout_s):
         if reply.ok is not None:
             try:
-                out[str(reply.ok.key_expr)] = json.loads(reply.ok.payload.to_bytes())["received"]
-            except (ValueError, KeyError, TypeError):
+                data = json.loads(reply.ok.payload.to_bytes())
+                keys = data.get("keys")
+                out[str(reply.ok.key_expr)] = Filed(dict(data["received"]),
+                                                    keys if isinstance(keys, str) else None)
+            except (ValueError, KeyError, TypeError, AttributeError):
                 continue
     return out
+
+
+def received_counts(session: zenoh.Session, timeout_s: float = 2.0) -> dict[str, dict[str, int]]:
+    """Per recorder on the network (by zenoh id), samples filed so far per key."""
+    return {zid: f.received for zid, f in recorders_filed(session, timeout_s).items()}
 
 
 @dataclass(frozen=True)
@@ -93,6 +119,7 @@ class Capture:
         self._thread: threading.Thread | None = None
         self._sub: zenoh.Subscriber | None = None
         self._t0 = time.monotonic()
+        self._status_key = RECORDER_KEY
 
     def __enter__(self) -> Capture:
         self.start()
@@ -119,8 +146,8 @@ class Capture:
         # The status queryable first: a publisher that sees this subscriber match must also
         # find the recorder when it asks what was filed, or it could leave before its STOP
         # is in the file.
-        self._status_q = self.session.declare_queryable(
-            f"{RECORDER_KEY}/{self.session.info.zid()}", self._on_status_query)
+        self._status_key = f"{RECORDER_KEY}/{self.session.info.zid()}"
+        self._status_q = self.session.declare_queryable(self._status_key, self._on_status_query)
         self._sub = self.session.declare_subscriber(self.cfg.keys, on_sample)
         self._t0 = time.monotonic()
 
@@ -128,7 +155,9 @@ class Capture:
         """Publishers ask what reached the file before they announce STOP or exit."""
         w = self._writer
         received = {s.key: s.messages + s.quarantined for s in (w.streams if w else [])}
-        query.reply(query.key_expr, json.dumps({"received": received}))
+        # Under its own key: a publisher asks pbd/@recorder/*, and replies under the query's
+        # key would be one reply however many recorders there are (zenoh consolidates them).
+        query.reply(self._status_key, json.dumps({"received": received, "keys": self.cfg.keys}))
 
     def wait(
         self, status: Callable[[CaptureStatus], None] | None = None, interval_s: float = 1.0

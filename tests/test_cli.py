@@ -20,7 +20,8 @@ COMMANDS = [[], ["demo"], ["sensors"], ["sensors", "rig"], ["sensors", "ft"],
             ["sim", "grasps"], ["plan"], ["plan", "grasp"], ["bench"], ["bench", "grasp"],
             ["collect", "boxes"], ["train", "boxes"], ["boxes"], ["boxes", "generate"],
             ["boxes", "recognize"], ["boxes", "command"], ["boxes", "effects"],
-            ["boxes", "coefficient"], ["run", "boxes"]]
+            ["boxes", "coefficient"], ["run", "boxes"], ["serve"], ["replay"], ["regress"],
+            ["regress", "record"], ["regress", "check"]]
 
 
 def run(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:

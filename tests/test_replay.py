@@ -378,3 +378,38 @@ def test_selection_counts_match_the_schedule(box: Path) -> None:
     counts = np.bincount(sched.stream, minlength=len(sched.streams))
     assert {st.key: int(n) for st, n in zip(sched.streams, counts, strict=True)} == {
         t: len(c["payloads"]) for t, c in _channels(box).items()}
+
+
+def test_a_recorder_of_other_keys_does_not_hold_the_drain(tmp_path: Path) -> None:
+    """Recorders say which keys they record; the drain handshake (rig and replay) waits only
+    for those that record the published keys, so a recorder of another rig costs nothing (it
+    once held a publisher until the delivery timeout)."""
+    from recorder.delivery import await_filed, recorders_filed
+
+    endpoint, key = free_loopback_endpoint(), "pbd/bench9/ft/wrench"
+    with open_session(TransportConfig(listen=(endpoint,))) as hub, \
+            open_session(TransportConfig(connect=(endpoint,))) as other, \
+            open_session(TransportConfig(connect=(endpoint,))) as pub_session:
+        mine = Capture(hub, CaptureConfig(out=tmp_path / "mine.mcap"))
+        elsewhere = Capture(other, CaptureConfig(out=tmp_path / "other.mcap",
+                                                 keys="pbd/another_rig/**"))
+        mine.start()
+        elsewhere.start()
+        try:
+            pub = declare_publisher(pub_session, key, schemas.ForceTorque)
+            assert wait_matching([pub], 10)
+            deadline = time.monotonic() + 30
+            while len(baseline := recorders_filed(pub_session)) < 2:
+                assert time.monotonic() < deadline, "both recorders' status never arrived"
+                time.sleep(0.05)
+            for i in range(200):
+                pub.put(schemas.ForceTorque(seq=i, stamp_ns=i).SerializeToString(),
+                        attachment=schemas.pack_attachment(i, i))
+            assert sorted(f.keys for f in baseline.values()) == ["pbd/**", "pbd/another_rig/**"]
+            assert [f.records(key) for f in sorted(baseline.values(), key=lambda f: f.keys or "")
+                    ] == [True, False]
+            await_filed(pub_session, baseline, {key: 200}, timeout_s=30)
+            pub.undeclare()
+        finally:
+            status, other_status = mine.close(), elsewhere.close()
+    assert status.messages == 200 and other_status.messages == 0

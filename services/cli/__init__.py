@@ -16,7 +16,7 @@ from learning.errors import PbdlabError
 __all__ = ["build_parser", "main"]
 
 GROUPS = ("demo", "sensors", "record", "recover", "collect", "align", "train", "run", "sim",
-          "plan", "bench", "boxes", "view", "serve", "replay")
+          "plan", "bench", "boxes", "view", "serve", "replay", "regress")
 
 
 class Parser(argparse.ArgumentParser):

@@ -20,7 +20,8 @@ import numpy as np
 import zenoh
 
 import schemas
-from recorder.capture import received_counts
+from recorder.capture import Filed
+from recorder.delivery import DeliveryError, await_filed, listening_recorders
 from services.replay.schedule import NOT_AN_EVENT, ReplayConfig, ReplayError, Schedule
 from services.sensors.player import wait_matching
 
@@ -28,9 +29,7 @@ __all__ = ["PlayResult", "declare_publisher", "play"]
 
 SLEEP_AHEAD_NS = 500_000  # sleep only when more than 0.5 ms ahead of the schedule
 LONG_SLEEP_NS = 200_000_000  # a longer wait is slept in slices, reporting between them
-RECORDER_DISCOVERY_S = 3.0  # as the rig: a matched recorder's status queryable may lag
 INTERRUPT_DRAIN_S = 5.0
-UNRELATED_RECORDER_S = 3.0  # a recorder that filed none of the replayed keys by then
 _STOP = schemas.SessionEvent.STOP
 _START = schemas.SessionEvent.START
 
@@ -75,7 +74,7 @@ def play(session: zenoh.Session, sched: Schedule, cfg: ReplayConfig,
                 pubs[(st.key, st.encoding)] = declare_publisher(session, st.key, st.encoding)
         res = PlayResult()
         res.unmatched = _wait_subscribers(pubs, cfg.wait_subscribers_s)
-        baseline = _recorders(session, len(res.unmatched) < len(pubs))
+        baseline = listening_recorders(session, len(res.unmatched) < len(pubs))
         res.recorders = len(baseline)
         runner = _Runner(session, sched, cfg, pubs, baseline, res, status, stop)
         try:
@@ -125,48 +124,14 @@ def _wait_subscribers(pubs: dict[tuple[str, str], zenoh.Publisher], timeout_s: f
     return unmatched
 
 
-def _recorders(session: zenoh.Session, expect_one: bool) -> dict[str, dict[str, int]]:
-    """What every recorder on the network has filed so far, by recorder id (as the rig)."""
-    deadline = time.monotonic() + (RECORDER_DISCOVERY_S if expect_one else 0.0)
-    while True:
-        found = received_counts(session)
-        if found or time.monotonic() >= deadline:
-            return found
-        time.sleep(0.05)
-
-
-def _drain(session: zenoh.Session, baseline: dict[str, dict[str, int]],
+def _drain(session: zenoh.Session, baseline: dict[str, Filed],
            sent: dict[str, int], timeout_s: float) -> None:
-    """Wait until each recorder of ``baseline`` still there filed ``sent`` more per key.
-
-    A recorder is held to the keys it records, those it has filed at least one sample of
-    (one link delivers in order, so a key it lacks while it has the others is not one it
-    records). One that has filed none of ``sent`` is waited for ``UNRELATED_RECORDER_S``,
-    then taken for a recorder of other keys.
-    """
-    deadline = time.monotonic() + timeout_s
-    unrelated_at = time.monotonic() + UNRELATED_RECORDER_S
-    while baseline:
-        now = received_counts(session)
-        lagging = []
-        for zid, base in baseline.items():
-            got = now.get(zid)
-            if got is None:
-                continue  # that recorder has finished
-            known = [k for k in sent if k in got]
-            if not known:
-                if time.monotonic() < unrelated_at:
-                    lagging.append((zid, next(iter(sent)), 0, next(iter(sent.values()))))
-                continue
-            lagging += [(zid, k, got[k] - base.get(k, 0), sent[k]) for k in known
-                        if got[k] - base.get(k, 0) < sent[k]]
-        if not lagging:
-            return
-        if time.monotonic() > deadline:
-            zid, key, n_got, n = lagging[0]
-            raise ReplayError(f"recorder {zid} filed {n_got} of {n} replayed samples of "
-                              f"{key} within {timeout_s:g} s")
-        time.sleep(0.02)
+    """Wait until each recorder of ``baseline`` still there filed ``sent`` more of the keys
+    it records (the rig's drain handshake)."""
+    try:
+        await_filed(session, baseline, sent, timeout_s, "replayed samples")
+    except DeliveryError as exc:
+        raise ReplayError(str(exc)) from None
 
 
 class _Runner:
@@ -178,7 +143,7 @@ class _Runner:
 
     def __init__(self, session: zenoh.Session, sched: Schedule, cfg: ReplayConfig,
                  pubs: dict[tuple[str, str], zenoh.Publisher],
-                 baseline: dict[str, dict[str, int]], res: PlayResult, status: Status | None,
+                 baseline: dict[str, Filed], res: PlayResult, status: Status | None,
                  stop: threading.Event | None) -> None:
         self.session, self.sched, self.cfg, self.res = session, sched, cfg, res
         self.baseline, self.status, self.stop = baseline, status, stop

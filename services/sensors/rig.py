@@ -22,7 +22,8 @@ from google.protobuf.message import DecodeError
 
 import schemas
 from learning.errors import PbdlabError
-from recorder.capture import received_counts
+from recorder.capture import Filed
+from recorder.delivery import DeliveryError, await_filed, listening_recorders
 from services.sensors.messages import STREAMS, PreparedStream, prepare
 from services.sensors.player import declare_publisher, play, wait_matching
 from services.sim import devices
@@ -199,7 +200,7 @@ def run_rig(session: zenoh.Session, cfg: RigConfig,
         if cfg.wait_subscribers_s > 0 and not wait_matching([announcer.pub],
                                                             cfg.wait_subscribers_s):
             raise RigError(f"no subscriber on pbd/{rig}/session after {cfg.wait_subscribers_s} s")
-        baseline = _recorders(session, cfg.wait_subscribers_s > 0)
+        baseline = listening_recorders(session, cfg.wait_subscribers_s > 0)
         plan = SessionPlan(rig, cfg.setup, cfg.trial, cfg.seed, cfg.speed,
                            time.time_ns() + int(cfg.lead_s * 1e9), cfg.operator)
         plan_box.append(plan)
@@ -244,23 +245,6 @@ def run_rig(session: zenoh.Session, cfg: RigConfig,
 
 
 TAP_MARKER_LEAD_S = 0.5
-RECORDER_DISCOVERY_S = 3.0
-
-
-def _recorders(session: zenoh.Session, expect_one: bool) -> dict[str, dict[str, int]]:
-    """What every recorder on the network has filed so far, by recorder id.
-
-    With ``expect_one`` (a subscriber is known to be there) the query is repeated for up to
-    ``RECORDER_DISCOVERY_S``: a recorder whose status queryable has not reached this session
-    yet would otherwise be skipped, and nothing would hold the rig until its STOP is filed.
-    """
-    deadline = time.monotonic() + (RECORDER_DISCOVERY_S if expect_one else 0.0)
-    while True:
-        found = received_counts(session)
-        if found or time.monotonic() >= deadline:
-            return found
-        time.sleep(0.05)
-
 
 
 def _tap_marker(announcer: _Announcer, plan: SessionPlan, first_tap_s: float) -> threading.Timer:
@@ -275,22 +259,12 @@ def _tap_marker(announcer: _Announcer, plan: SessionPlan, first_tap_s: float) ->
     return timer
 
 
-def _await_recorders(session: zenoh.Session, baseline: dict[str, dict[str, int]],
+def _await_recorders(session: zenoh.Session, baseline: dict[str, Filed],
                      expected: dict[str, int], timeout_s: float) -> None:
-    """Wait until each recorder in ``baseline`` filed ``expected`` more samples per key."""
-    deadline = time.monotonic() + timeout_s
-    while baseline:
-        now = received_counts(session)
-        lagging = [(zid, key, now[zid].get(key, 0) - base.get(key, 0), n)
-                   for zid, base in baseline.items() if zid in now
-                   for key, n in expected.items() if now[zid].get(key, 0) - base.get(key, 0) < n]
-        if not lagging:
-            return
-        if time.monotonic() > deadline:
-            zid, key, got, n = lagging[0]
-            raise RigError(f"recorder {zid} filed {got} of {n} samples of {key} "
-                           f"within {timeout_s:.0f} s")
-        time.sleep(0.05)
+    try:
+        await_filed(session, baseline, expected, timeout_s)
+    except DeliveryError as exc:
+        raise RigError(str(exc)) from None
 
 
 def _static_info(device: str) -> Callable[[], dict[str, object]]:
