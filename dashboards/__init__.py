@@ -8,6 +8,10 @@
 - :mod:`dashboards.aligned`: the aligned layout (``blueprint``, after the thesis' Fig. 4-9:
   torque, cap angle and grip force with each turning cycle marked) and ``log_aligned``, on the
   common clock (t = 0 at the last tap).
+- :mod:`dashboards.live`: the live view (``pbdlab live`` and ``--rerun``): the bus through a
+  bounded ring into the same loggers, per session a recording; its families
+  (:mod:`dashboards.live_families`) and its target and viewer (:mod:`dashboards.live_viewer`).
+- :mod:`dashboards.screenshot`: PNGs of the web viewer showing a live run, one per layout.
 
 Nothing is imported here, so importing one dashboard does not load Rerun for another.
 """

@@ -18,7 +18,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from dashboards.aligned import cycle_color
-from dashboards.rrd import write_rrd
+from dashboards.rrd import StreamLogger, write_rrd
 
 TIME = "t"
 DISPLACEMENT = "displacement_mrad"
@@ -68,10 +68,23 @@ def log_run(rec: rr.RecordingStream, *, t_s: np.ndarray, cap_rad: np.ndarray,
     that tick, ``torque_nm``, ``grip_n``; ``responsibilities`` (n, K). ``cycle_notes`` has
     one line per cycle.
     """
+    out = StreamLogger(rec, strict)
+    log_ticks(out, t_s=t_s, cap_rad=cap_rad, cycle=cycle, turning=turning, torque_nm=torque_nm,
+              grip_n=grip_n, responsibilities=responsibilities, module_names=module_names)
+    if len(cycle_notes):
+        t = np.asarray(t_s, dtype=np.float64)
+        starts = [float(t[np.argmax(np.asarray(cycle) == k + 1)]) for k in range(len(cycle_notes))]
+        log_cycle_notes(out, starts, cycle_notes)
+
+
+def log_ticks(out: StreamLogger, *, t_s: np.ndarray, cap_rad: np.ndarray, cycle: np.ndarray,
+              turning: np.ndarray, torque_nm: np.ndarray, grip_n: np.ndarray,
+              responsibilities: np.ndarray, module_names: Sequence[str]) -> None:
+    """The ticks of a run, or of a batch of one (a live view's), as :func:`log_run` says."""
+    rec, strict = out.rec, out.strict
     t = np.asarray(t_s, dtype=np.float64)
     time_index = [rr.TimeColumn(TIME, duration=np.round(t * 1e9).astype("timedelta64[ns]"))]
-    rec.log(CAP, rr.SeriesLines(names="cap displacement (rad)", colors=[(200, 60, 60)]),
-            static=True, strict=strict)
+    out.static(CAP, rr.SeriesLines(names="cap displacement (rad)", colors=[(200, 60, 60)]))
     rec.send_columns(CAP, time_index, rr.Scalars.columns(scalars=cap_rad), strict=strict)
     mrad = np.round(np.asarray(cap_rad) * 1e3).astype(np.int64)
     turning = np.asarray(turning, dtype=bool)
@@ -82,24 +95,24 @@ def log_run(rec: rr.RecordingStream, *, t_s: np.ndarray, cap_rad: np.ndarray,
                  rr.TimeColumn(TIME, duration=t_ns[m])]
         for root, values, unit in ((TORQUE, torque_nm, "N·m"), (GRIP, grip_n, "N")):
             path = f"{root}/cycles/{int(k)}"
-            rec.log(path, rr.SeriesLines(names=f"cycle {int(k)} ({unit})",
-                                         colors=[cycle_color(int(k))]), static=True,
-                    strict=strict)
+            out.static(path, rr.SeriesLines(names=f"cycle {int(k)} ({unit})",
+                                            colors=[cycle_color(int(k))]))
             rec.send_columns(path, index, rr.Scalars.columns(scalars=np.asarray(values)[m]),
                              strict=strict)
         for j, name in enumerate(module_names):
             path = f"{RESPONSIBILITY}/{name}/cycle_{int(k)}"
-            rec.log(path, rr.SeriesLines(names=name, colors=[module_color(j)]), static=True,
-                    strict=strict)
+            out.static(path, rr.SeriesLines(names=name, colors=[module_color(j)]))
             rec.send_columns(path, index,
                              rr.Scalars.columns(scalars=np.asarray(responsibilities)[m, j]),
                              strict=strict)
-    if len(cycle_notes):
-        starts = [float(t[np.argmax(np.asarray(cycle) == k + 1)]) for k in range(len(cycle_notes))]
-        rec.send_columns(CYCLES, [rr.TimeColumn(TIME, duration=np.round(
-            np.asarray(starts) * 1e9).astype("timedelta64[ns]"))],
-            rr.TextLog.columns(text=list(cycle_notes), level=["INFO"] * len(cycle_notes)),
-            strict=strict)
+
+
+def log_cycle_notes(out: StreamLogger, start_s: Sequence[float], notes: Sequence[str]) -> None:
+    """One text row per cycle at its start (s since the run started)."""
+    starts = np.round(np.asarray(start_s, dtype=np.float64) * 1e9).astype("timedelta64[ns]")
+    out.rec.send_columns(CYCLES, [rr.TimeColumn(TIME, duration=starts)],
+                         rr.TextLog.columns(text=list(notes), level=["INFO"] * len(notes)),
+                         strict=out.strict)
 
 
 def write_run_rrd(path: str, title: str, **arrays: object) -> None:

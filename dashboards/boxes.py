@@ -25,7 +25,7 @@ SPACE = "/space"
 ANGLES = "/angles"
 WORLD = "/world"
 
-__all__ = ["blueprint", "log_motion", "write_box_run", "write_motion_rrd"]
+__all__ = ["blueprint", "log_box_run", "log_motion", "write_box_run", "write_motion_rrd"]
 
 
 def blueprint(with_world: bool) -> rrb.Blueprint:
@@ -126,3 +126,9 @@ def write_box_run(path: Any, model: Any, g: Any, cfg: Any, run: Any) -> None:
     """Save a box run (space, angles, box and palms) as ``.rrd``."""
     write_rrd(str(path), "pbdlab-boxes", "box run", blueprint(True), _log_run,
               run=run, cfg=cfg, **_motion_kw(model, g))
+
+
+def log_box_run(rec: rr.RecordingStream, model: Any, g: Any, cfg: Any, run: Any,
+                strict: bool | None = None) -> None:
+    """A box run into ``rec`` as :func:`write_box_run` saves it (for a live viewer)."""
+    _log_run(rec, run=run, cfg=cfg, strict=strict, **_motion_kw(model, g))

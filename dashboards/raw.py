@@ -8,6 +8,7 @@ Everything is on one timeline, ``receive_time``: host receive time since the fir
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -64,26 +65,36 @@ def log_recording(
 
     ``strict`` as in Rerun: True raises on data it cannot log; None or False warns and goes on.
     """
-    out = _Logger(rec, strict, data.start_ns)
+    out = ColumnLogger(rec, strict, data.start_ns)
     session = data.metadata.get("session", {})
     rec.send_recording_name(session.get("session_id") or data.path.stem)
     rec.send_recording_start_time_nanos(data.start_ns)
     send_properties(rec, data.metadata)
-    if data.wrench is not None:
-        _log_wrench(out, data.wrench)
-    if data.tactile is not None:
-        _log_tactile(out, data.tactile)
-    out.static("/mocap", rr.TransformAxes3D(AXIS_LENGTH_M * 3))
-    for body, poses in sorted(data.poses.items()):
-        _log_poses(out, body, poses)
-    if data.skeleton is not None:
-        _log_skeleton(out, data.skeleton)
-    if data.events is not None:
-        _log_events(out, data.events)
+    log_streams(out, wrench=data.wrench, tactile=data.tactile, poses=data.poses,
+                skeleton=data.skeleton, events=data.events)
+
+
+def log_streams(out: ColumnLogger, *, wrench: Wrench | None = None,
+                tactile: Tactile | None = None, poses: Mapping[str, Poses] | None = None,
+                skeleton: Skeleton | None = None, events: Events | None = None) -> None:
+    """Log the streams given, each column by column: a whole file's, or a batch of a live view
+    (dashboards.live, whose logger sends each static archetype once)."""
+    if wrench is not None:
+        _log_wrench(out, wrench)
+    if tactile is not None:
+        _log_tactile(out, tactile)
+    if poses is not None:
+        out.static("/mocap", rr.TransformAxes3D(AXIS_LENGTH_M * 3))
+        for body, p in sorted(poses.items()):
+            _log_poses(out, body, p)
+    if skeleton is not None:
+        _log_skeleton(out, skeleton)
+    if events is not None:
+        _log_events(out, events)
 
 
 @dataclass(frozen=True)
-class _Logger(StreamLogger):
+class ColumnLogger(StreamLogger):
     """A stream logger that also sends columns on receive time since ``start_ns`` (unix ns)."""
 
     start_ns: int
@@ -94,7 +105,7 @@ class _Logger(StreamLogger):
         self.rec.send_columns(path, index, columns, strict=self.strict)
 
 
-def _log_wrench(out: _Logger, w: Wrench) -> None:
+def _log_wrench(out: ColumnLogger, w: Wrench) -> None:
     for quantity, values, unit in (("force", w.force_n, "N"), ("torque", w.torque_nm, "N·m")):
         for axis, column in zip("xyz", values.T, strict=True):
             path = f"/ft/{quantity}_{axis}"
@@ -102,7 +113,7 @@ def _log_wrench(out: _Logger, w: Wrench) -> None:
             out.columns(path, w.receive_ns, rr.Scalars.columns(scalars=column))
 
 
-def _log_tactile(out: _Logger, t: Tactile) -> None:
+def _log_tactile(out: ColumnLogger, t: Tactile) -> None:
     n_frames, n_patches = t.pressure_kpa.shape
     total = t.total_force_n()
     if total is not None:
@@ -115,7 +126,7 @@ def _log_tactile(out: _Logger, t: Tactile) -> None:
         out.columns(TACTILE_PATCHES, t.receive_ns, columns.partition(lengths=lengths))
 
 
-def _log_poses(out: _Logger, body: str, p: Poses) -> None:
+def _log_poses(out: ColumnLogger, body: str, p: Poses) -> None:
     path = f"/mocap/{body}"
     marker: rr.Boxes3D | rr.Points3D
     marker = cap_marker(body) if body == "cap" else hand_marker(body)
@@ -124,7 +135,7 @@ def _log_poses(out: _Logger, body: str, p: Poses) -> None:
     out.columns(path, p.receive_ns, columns)
 
 
-def _log_skeleton(out: _Logger, s: Skeleton) -> None:
+def _log_skeleton(out: ColumnLogger, s: Skeleton) -> None:
     path = SKELETON
     # Joint names live in one annotation context; each point carries only its joint index.
     names = list(enumerate(s.joint_names))
@@ -144,6 +155,6 @@ def _log_skeleton(out: _Logger, s: Skeleton) -> None:
     out.columns(path, s.receive_ns, columns.partition(lengths=seen.sum(axis=1)))
 
 
-def _log_events(out: _Logger, e: Events) -> None:
+def _log_events(out: ColumnLogger, e: Events) -> None:
     columns = rr.TextLog.columns(text=list(e.text), level=["INFO"] * len(e.text))
     out.columns("/session", e.receive_ns, columns)

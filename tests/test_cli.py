@@ -21,7 +21,7 @@ COMMANDS = [[], ["demo"], ["sensors"], ["sensors", "rig"], ["sensors", "ft"],
             ["collect", "boxes"], ["train", "boxes"], ["boxes"], ["boxes", "generate"],
             ["boxes", "recognize"], ["boxes", "command"], ["boxes", "effects"],
             ["boxes", "coefficient"], ["run", "boxes"], ["serve"], ["replay"], ["regress"],
-            ["regress", "record"], ["regress", "check"]]
+            ["regress", "record"], ["regress", "check"], ["live"]]
 
 
 def run(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:

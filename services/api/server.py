@@ -79,13 +79,33 @@ def app_from_env() -> Any:
 
 
 def serve(config: ServiceConfig, *, host: str = "127.0.0.1", port: int = 8000,
-          workers: int = 1, log_level: str = "warning", access_log: bool = False) -> None:
-    """Run until interrupted; the registry is scanned before the first answer."""
+          workers: int = 1, log_level: str = "warning", access_log: bool = False,
+          rerun: Any = None, on_live: Any = None) -> None:
+    """Run until interrupted; the registry is scanned before the first answer. With
+    ``rerun`` (a :class:`dashboards.live.RerunTarget`) every bottle control session is shown
+    live in the run layout; ``on_live`` hears the view's stats when it closes."""
     import uvicorn
 
     check(config, host)
     kw: dict[str, Any] = {"host": host, "port": port, "log_level": log_level,
                           "access_log": access_log, "timeout_graceful_shutdown": 5}
+    if rerun is not None:
+        from dashboards.live import LiveView
+        from services.api.sessions import StepLog
+
+        if workers > 1:
+            raise ParameterError("a live view shows the control sessions of one worker; "
+                                 "use workers 1")
+        app = _frozen(create_app(config))
+        view = LiveView(rerun).start()
+        try:
+            app.state.service.sessions.step_log = StepLog(view)
+            uvicorn.run(app, **kw)
+        finally:
+            stats = view.close()
+        if on_live is not None:
+            on_live(stats)
+        return
     if workers > 1:
         os.environ[ENV] = _encode(config)
         uvicorn.run("services.api.server:app_from_env", factory=True, workers=workers, **kw)

@@ -18,11 +18,12 @@ from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Any
 
+import schemas
 from learning.errors import PbdlabError
 from services.api.registry import Entry, NotFound
-from services.controller.bottle import RunConfig, TurnStepper
+from services.controller.bottle import RunConfig, Tick, TurnStepper
 
-__all__ = ["Session", "SessionTable", "TooManySessions"]
+__all__ = ["Session", "SessionTable", "StepLog", "TooManySessions"]
 
 
 class TooManySessions(PbdlabError):
@@ -51,9 +52,66 @@ class Session:
                 "idle_timeout_s": idle_timeout_s}
 
 
+class StepLog:
+    """Every control session's ticks offered to a live view (``pbdlab serve --rerun``) as a
+    robot run of its own, rig ``serve-<id>``: the displacement, torque and grip it was given
+    and the responsibilities it answered, as :class:`services.controller.node.RobotNode`
+    puts them on the bus. The view takes them through its ring: a step never waits for it."""
+
+    def __init__(self, view: Any) -> None:
+        self.view = view
+
+
+class _LoggedStepper(TurnStepper):
+    """A session's stepper that offers each tick to a :class:`StepLog`. Ticks are stamped
+    at the controller's rate from the session's opening; a new turn (``begin``) leaves a
+    gap on that clock, where the view starts a new cycle."""
+
+    def __init__(self, ctl: Any, cfg: RunConfig, log: StepLog) -> None:
+        super().__init__(ctl, cfg)
+        self._log, self._rig, self._tick = log, "", 0
+        self._anchor_ns = time.time_ns()
+
+    def opened(self, session: Session) -> None:
+        self._rig = f"serve-{session.id[:8]}"
+        self._log.view.offer_info(self._rig, "robot", {"streams": {
+            "mosaic": {"columns": [*self.names, "dominant"]}}})
+        self._event(schemas.SessionEvent.START, session)
+
+    def closed(self, session: Session) -> None:
+        self._event(schemas.SessionEvent.STOP, session)
+
+    def _event(self, kind: int, session: Session) -> None:
+        self._log.view.offer(f"pbd/{self._rig}/session", schemas.SessionEvent(
+            stamp_ns=time.time_ns(), kind=kind, rig=self._rig, setup=session.model,  # type: ignore[arg-type]
+            session_id=f"{session.model}-{session.id[:8]}", anchor_unix_ns=self._anchor_ns,
+            operator="controller"))
+
+    def begin(self) -> None:
+        super().begin()
+        self._tick += 50
+
+    def step(self, displacement_rad: float, torque_nm: float, grip_n: float) -> Tick:
+        tick = super().step(displacement_rad, torque_nm, grip_n)
+        if self._rig:
+            stamp = self._anchor_ns + round(self._tick * 1e9 / self.cfg.rate_hz)
+            lam = [float(v) for v in tick.responsibilities]
+            dominant = float(max(range(len(lam)), key=lam.__getitem__)) if lam else 0.0
+            view, key = self._log.view, f"pbd/{self._rig}"
+            view.offer(f"{key}/robot/state", schemas.RobotState(
+                stamp_ns=stamp, seq=self._tick, wrist_angle_rad=float(displacement_rad),
+                fingertip_force_n=[float(grip_n)], mode="turn"))
+            view.offer(f"{key}/ft/wrench", schemas.ForceTorque(
+                stamp_ns=stamp, seq=self._tick, torque_z=float(torque_nm)))
+            view.offer(f"{key}/robot/mosaic", schemas.Series(t_ns=stamp, values=[*lam, dominant]))
+        self._tick += 1
+        return tick
+
+
 class SessionTable:
     def __init__(self, max_sessions: int = 64, idle_timeout_s: float = 60.0) -> None:
         self.max_sessions, self.idle_timeout_s = max_sessions, idle_timeout_s
+        self.step_log: StepLog | None = None  # pbdlab serve --rerun
         self._open: dict[str, Session] = {}
         self._expired: OrderedDict[str, None] = OrderedDict()
         self._lock = threading.Lock()
@@ -81,7 +139,8 @@ class SessionTable:
         cfg = dataclasses.replace(
             cfg, max_torque_nm=min(cfg.max_torque_nm, max_torque_nm or cfg.max_torque_nm),
             max_grip_n=min(cfg.max_grip_n, max_grip_n or cfg.max_grip_n))
-        stepper = TurnStepper(ctl, cfg)
+        stepper = (TurnStepper(ctl, cfg) if self.step_log is None
+                   else _LoggedStepper(ctl, cfg, self.step_log))
         stepper.begin()
         now = time.monotonic()
         with self._lock:
@@ -93,6 +152,8 @@ class SessionTable:
             session = Session(secrets.token_hex(16), entry.name, str(entry.version), stepper,
                               cfg, now)
             self._open[session.id] = session
+        if isinstance(stepper, _LoggedStepper):
+            stepper.opened(session)
         return session
 
     def get(self, sid: str, model: str) -> Session:
@@ -117,4 +178,6 @@ class SessionTable:
         session = self.get(sid, model)
         with self._lock:
             self._open.pop(sid, None)
+        if isinstance(session.stepper, _LoggedStepper):
+            session.stepper.closed(session)
         return session

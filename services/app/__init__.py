@@ -18,4 +18,5 @@ call this layer and only turn its results into text, JSON or HTTP answers.
 - :mod:`services.app.box_effects` — the effect searches the boxes skill runs on the robot.
 - :mod:`services.app.demo` — the demo's steps.
 - :mod:`services.app.store` — load any model folder by its kind, cached.
+- :mod:`services.app.live` — watch the bus live in Rerun; the same view inside a command.
 """

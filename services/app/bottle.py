@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from learning.errors import ParameterError
 from services.app.progress import Progress, silent
@@ -14,6 +15,9 @@ from services.controller.bottle import CycleResult, RunConfig, RunResult, Steppe
 from services.controller.bottle_run import RunRequest
 from services.sim.bottle.demonstration import BOTTLES as _BOTTLES
 from services.trainer.bottle import TrainConfig, TrainResult
+
+if TYPE_CHECKING:
+    from dashboards.live import LiveView, RerunTarget
 
 __all__ = ["BOTTLES", "RunRequest", "TrainBottleRequest", "run_bottle", "train_bottle"]
 
@@ -46,10 +50,24 @@ def train_bottle(req: TrainBottleRequest, progress: Progress = silent) -> TrainR
 
 def run_bottle(req: RunRequest, on_cycle: Callable[[CycleResult], None] | None = None,
                store: ModelStore = DEFAULT_STORE,
-               controller: tuple[Stepper, RunConfig] | None = None) -> RunResult:
+               controller: tuple[Stepper, RunConfig] | None = None,
+               rerun: RerunTarget | None = None,
+               on_live: Callable[[LiveView], None] | None = None) -> RunResult:
     """Algorithm 2 on the robot in pybullet, published on zenoh (recorded with ``out``).
     With ``controller`` (a remote session and its run configuration) the turning ticks go
-    there and ``req.model`` is not read."""
+    there and ``req.model`` is not read. With ``rerun`` a live view watches the run on the
+    bus from a session of its own that the run's session connects to, handed to ``on_live``
+    open when the run is done (else closed)."""
+    from services.app.live import live_session, with_live_endpoint
+
+    with live_session(rerun, f"pbd/{req.rig}/**", on_live) as (_view, endpoint):
+        if endpoint is not None:
+            req = replace(req, transport=with_live_endpoint(req.transport, endpoint))
+        return _run(req, on_cycle, store, controller)
+
+
+def _run(req: RunRequest, on_cycle: Callable[[CycleResult], None] | None, store: ModelStore,
+         controller: tuple[Stepper, RunConfig] | None) -> RunResult:
     from services.controller.bottle_run import run_request
 
     if req.bottle not in BOTTLES:

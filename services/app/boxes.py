@@ -17,10 +17,10 @@ import struct
 import tempfile
 import threading
 import warnings
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -31,6 +31,9 @@ from services.app.progress import Progress, silent
 from services.app.store import DEFAULT_STORE, ModelStore
 from services.controller.boxes import Generated, generate_motion
 from services.trainer.boxes import CUTOFFS_HZ, BoxesModel, fit_hmm, read_motion
+
+if TYPE_CHECKING:
+    from dashboards.live import LiveView, RerunTarget
 
 __all__ = ["EFFECT_COEFFICIENTS", "EFFECT_FILES", "HEIGHT_PRIMITIVES", "MAX_MOTION_FRAMES",
            "MAX_RECOGNIZE_FRAMES", "MAX_RECORDING_S", "SIZE_PRIMITIVES", "BoxesRequestError",
@@ -272,7 +275,7 @@ def infer(table: EffectTable, target: float, *, allow_extrapolation: bool = Fals
 
 def lift_box(model: BoxesModel, table: EffectTable, kind: str, value_m: float, *,
              seed: int = 0, allow_extrapolation: bool = False,
-             rrd: Path | None = None) -> dict[str, Any]:
+             rrd: Path | None = None, view: LiveView | None = None) -> dict[str, Any]:
     """Tables 5.2 / 5.4: the mixture for a box of length (or centre height) ``value_m``
     from the effects table, its generated motion, executed against that box."""
     from services.controller.boxes import lift_with
@@ -286,6 +289,11 @@ def lift_box(model: BoxesModel, table: EffectTable, kind: str, value_m: float, *
         coeffs[name] = c
     g, cfg, run = lift_with(model, coeffs, kind, value_m, seed=seed,
                             allow_extrapolation=allow_extrapolation, rrd=rrd)
+    if view is not None:
+        from dashboards.boxes import blueprint, log_box_run
+
+        view.log_once("pbdlab-boxes", f"box {kind} {100 * value_m:.1f} cm", blueprint(True),
+                      lambda rec: log_box_run(rec, model, g, cfg, run))
     regression = {"intercept": reg.intercept, "slope": reg.slope, "r2": reg.r2}
     return _lifted(kind, value_m, coeffs_pair, regression, g.extrapolated, len(g.t_s), cfg, run)
 
@@ -402,12 +410,14 @@ class LiftBoxRequest:
     allow_extrapolation: bool = False
     seed: int = 0
     rrd: Path | None = None
+    rerun: RerunTarget | None = None  # the run shown live when it is done
 
 
-def lift(req: LiftBoxRequest, store: ModelStore | None = None, progress: Progress = silent
-         ) -> dict[str, Any]:
+def lift(req: LiftBoxRequest, store: ModelStore | None = None, progress: Progress = silent,
+         on_live: Callable[[LiveView], None] | None = None) -> dict[str, Any]:
     """Tables 5.2 / 5.4 end to end: the effects table (measured now if none is kept), the
-    mixture for the box, its motion, executed on the two-arm robot."""
+    mixture for the box, its motion, executed on the two-arm robot. With ``req.rerun`` the
+    run goes to a live view too (the layout of its ``.rrd``), handed to ``on_live`` open."""
     if req.kind not in EFFECT_FILES:
         raise BoxesRequestError(f"kind must be size or height, got {req.kind!r}")
     if not (isinstance(req.value_m, int | float) and math.isfinite(req.value_m)
@@ -422,8 +432,11 @@ def lift(req: LiftBoxRequest, store: ModelStore | None = None, progress: Progres
         progress(f"no effects table at {path}: measuring it now ({','.join(pair)})")
         table, _ = keep_effects(model, pair, req.kind, seed=req.seed, progress=progress)
         write_text(Path(path), table.to_csv())
-    return lift_box(model, table, req.kind, float(req.value_m), seed=req.seed,
-                    allow_extrapolation=req.allow_extrapolation, rrd=req.rrd)
+    from services.app.live import showing
+
+    with showing(req.rerun, on_live) as view:
+        return lift_box(model, table, req.kind, float(req.value_m), seed=req.seed,
+                        allow_extrapolation=req.allow_extrapolation, rrd=req.rrd, view=view)
 
 
 def _load(model: Path, store: ModelStore | None) -> BoxesModel:

@@ -3,22 +3,26 @@
 from __future__ import annotations
 
 import json
-import os
-import signal
 import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from mcap.reader import make_reader
 
+from dashboards.live_viewer import end_group
 from learning.errors import PbdlabError
 from services.app.progress import Progress, silent
 from services.sim.bottle.demonstration import TRAINING_SETUPS
 from services.sim.setups import check_setup, make_demonstration
-from services.transport import free_loopback_endpoint
+from services.transport import TransportConfig, free_loopback_endpoint, open_session
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    from dashboards.live import LiveView, RerunTarget
 
 RECORDER_READY_TIMEOUT_S = 60.0
 RECORDER_EXIT_TIMEOUT_S = 60.0
@@ -37,6 +41,7 @@ class CollectConfig:
     seed: int = 0
     first_trial: int = 1
     rig: str = "bench1"
+    rerun: RerunTarget | None = None  # a live view of every trial
 
 
 @dataclass
@@ -82,17 +87,25 @@ def _pbdlab(*args: str) -> list[str]:
 
 
 def _end(proc: subprocess.Popen[bytes]) -> None:
-    if proc.poll() is None:
-        os.killpg(proc.pid, signal.SIGTERM)
-        try:
-            proc.wait(5)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
+    end_group(proc, 5)
 
 
-def collect_trial(cfg: CollectConfig, setup: str, trial: int) -> TrialResult:
-    """Record one trial: start a recorder, run the rig against it, check nothing was lost."""
+def _watch_trial(view: LiveView, endpoint: str) -> tuple[Any, Any]:
+    """A zenoh session of this process on the trial's recorder, watched by ``view`` once the
+    recorder answers (so the rig, which waits for a subscriber, waits for the recorder)."""
+    from recorder.capture import received_counts
+
+    session = open_session(TransportConfig(connect=(endpoint,)))
+    deadline = time.monotonic() + RECORDER_READY_TIMEOUT_S
+    while not received_counts(session, timeout_s=0.5) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    return session, view.subscribe(session)
+
+
+def collect_trial(cfg: CollectConfig, setup: str, trial: int,
+                  view: LiveView | None = None) -> TrialResult:
+    """Record one trial: start a recorder, run the rig against it, check nothing was lost;
+    ``view`` watches it from a session of this process."""
     path = cfg.out / f"{setup}_t{trial}.raw.mcap"
     endpoint = free_loopback_endpoint()
     t0 = time.monotonic()
@@ -100,6 +113,7 @@ def collect_trial(cfg: CollectConfig, setup: str, trial: int) -> TrialResult:
                                    "--listen", endpoint),
                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                            start_new_session=True)
+    watched = _watch_trial(view, endpoint) if view is not None else None
     rig = subprocess.Popen(_pbdlab("sensors", "rig", "--setup", setup, "--trial", str(trial),
                                    "--seed", str(cfg.seed), "--speed", str(cfg.speed),
                                    "--rig", cfg.rig, "--wait-subscribers",
@@ -123,6 +137,9 @@ def collect_trial(cfg: CollectConfig, setup: str, trial: int) -> TrialResult:
     finally:
         _end(rig)
         _end(rec)
+        if watched is not None and view is not None:
+            view.unsubscribe(watched[1])
+            watched[0].close()
     stats = read_stats(path)
     demo = make_demonstration(setup, trial, cfg.seed)
     return TrialResult(f"{setup}_t{trial}", path, int(stats["messages"]), int(stats["gaps"]),
@@ -138,9 +155,13 @@ def read_stats(path: Path) -> dict[str, Any]:
     raise CollectError(f"{path} has no recording_stats record (recorder did not finish)")
 
 
-def collect_dataset(cfg: CollectConfig, progress: Progress = silent) -> CollectResult:
+def collect_dataset(cfg: CollectConfig, progress: Progress = silent,
+                    on_live: Callable[[LiveView], None] | None = None) -> CollectResult:
     """Collect ``cfg.setups`` × trials, bottle setups or box tasks (one raw file per trial);
-    ``progress`` hears of each trial as it starts."""
+    ``progress`` hears of each trial as it starts. With ``cfg.rerun`` one live view watches
+    every trial (each its own recording), handed to ``on_live`` open at the end."""
+    from services.app.live import showing
+
     for s in cfg.setups:
         try:
             check_setup(s)
@@ -156,9 +177,10 @@ def collect_dataset(cfg: CollectConfig, progress: Progress = silent) -> CollectR
                                                       cfg.first_trial + cfg.trials)]
     result = CollectResult()
     t0 = time.monotonic()
-    for done, (setup, trial) in enumerate(jobs):
-        progress(f"{setup}_t{trial}", done, len(jobs))
-        result.trials.append(collect_trial(cfg, setup, trial))
+    with showing(cfg.rerun, on_live) as view:
+        for done, (setup, trial) in enumerate(jobs):
+            progress(f"{setup}_t{trial}", done, len(jobs))
+            result.trials.append(collect_trial(cfg, setup, trial, view))
     progress("collected", len(jobs), len(jobs))
     result.wall_s = time.monotonic() - t0
     return result

@@ -12,15 +12,19 @@ import copy
 import json
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from learning.errors import ParameterError, PbdlabError
 from services.app.progress import Progress, silent
 from services.app.store import DEFAULT_STORE, ModelStore
+
+if TYPE_CHECKING:
+    from dashboards.live import LiveView, RerunTarget
 
 __all__ = ["BenchGraspRequest", "CompoundPlanner", "GenerateGraspsRequest", "GeneratedGrasps",
            "PlanGraspRequest", "PlannedGrasp", "TrainGraspRequest", "TrainedGrasp",
@@ -264,10 +268,14 @@ class BenchGraspRequest:
     lift: bool = True
     sigma: float | None = None  # None: the model's own cut-off
     approach_cm: float = 0.0  # guarded approach, at most this far back along the approach axis
+    rerun: RerunTarget | None = None  # the plans shown live when the bench is done
 
 
-def bench_grasps(req: BenchGraspRequest, store: ModelStore = DEFAULT_STORE) -> dict[str, Any]:
-    """The row of Table 3.1: random starting poses planned and executed in pybullet."""
+def bench_grasps(req: BenchGraspRequest, store: ModelStore = DEFAULT_STORE,
+                 on_live: Callable[[LiveView], None] | None = None) -> dict[str, Any]:
+    """The row of Table 3.1: random starting poses planned and executed in pybullet. With
+    ``req.rerun`` the plans go to a live view in the grasp layout, handed to ``on_live``
+    open."""
     from services.sim.grasp.execute import bench_plans
     from services.sim.grasp.world import GraspWorldConfig, ObjectSpec
 
@@ -289,4 +297,46 @@ def bench_grasps(req: BenchGraspRequest, store: ModelStore = DEFAULT_STORE) -> d
                       training_epsilon_mean=metrics.get("training_quality_mean"),
                       config=GraspWorldConfig(approach_m=req.approach_cm / 100.0))
     row["sigma"] = float(model.sigma)
+    if req.rerun is not None:
+        from services.app.live import showing
+
+        with showing(req.rerun, on_live) as view:
+            assert view is not None
+            _show_bench(view, ObjectSpec.from_dict(loaded.object_spec), model, req, row)
     return row
+
+
+def _show_bench(view: LiveView, spec: Any, model: Any, req: BenchGraspRequest,
+                row: dict[str, Any]) -> None:
+    """The bench's starting poses and plans in the grasp layout: the same seed draws the same
+    poses as the bench did. The bench keeps no per-query outcome, so the lines are grey."""
+    from scipy.spatial import ConvexHull
+
+    from dashboards.grasp import blueprint, log_grasps
+    from learning.grasp import pose_to_q
+    from services.sim.grasp.execute import draw_queries
+    from services.sim.grasp.world import GraspWorld, GraspWorldConfig
+
+    rng = np.random.default_rng(req.seed)
+    n = 600  # directions of the object's surface mesh (star-shaped from its centre)
+    k = np.arange(n) + 0.5
+    phi, theta = np.arccos(1 - 2 * k / n), np.pi * (1 + 5 ** 0.5) * k
+    u = np.c_[np.cos(theta) * np.sin(phi), np.sin(theta) * np.sin(phi), np.cos(phi)]
+    with GraspWorld(GraspWorldConfig(approach_m=req.approach_cm / 100.0)) as world:
+        world.set_object(spec)
+        start, start_q = draw_queries(world, req.queries, rng)
+        r = world.surface_distance_m(u)
+    verts = u * np.where(np.isfinite(r), r, np.nanmax(r))[:, None]
+    plans = model.plan_batch(pose_to_q(start, start_q))
+    g = model.gmm_
+    scale = g.data_scale_[:3]
+    means = g.data_mean_[:3] + g.means_[:, :3] * scale
+    covs = g.covariances_[:, :3, :3] * np.outer(scale, scale)
+    notes = [f"{key}: {value:.4g}" if isinstance(value, float) else f"{key}: {value}"
+             for key, value in row.items() if value is not None]  # the bench's row
+    view.log_once("pbdlab-grasp", f"grasp bench {row['object']}", blueprint(),
+                  lambda rec: log_grasps(
+                      rec, object_mesh=(verts, ConvexHull(u).simplices), gmm_means=means,
+                      gmm_covs=covs, start_positions=start, start_quats=start_q,
+                      planned_positions=np.asarray(plans.position),
+                      planned_quats=np.asarray(plans.quaternion_wxyz), notes=notes))

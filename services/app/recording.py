@@ -6,12 +6,16 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from learning.errors import ParameterError
 from recorder.capture import Capture, CaptureConfig, CaptureStatus
 from recorder.recover import RecoverReport
 from recorder.recover import recover as restore
 from services.transport import DEFAULT_HUB, TransportConfig, open_session
+
+if TYPE_CHECKING:
+    from dashboards.live import LiveView, RerunTarget
 
 __all__ = ["RecordRequest", "record", "recover", "status_line", "summary_lines"]
 
@@ -23,11 +27,15 @@ class RecordRequest:
     duration_s: float | None = None  # None: until a STOP (until_stop) or interrupted
     until_stop: bool = False
     transport: TransportConfig = TransportConfig()  # empty: listen on the default hub
+    rerun: RerunTarget | None = None  # a live view of what is recorded
 
 
-def record(req: RecordRequest, on_status: Callable[[CaptureStatus], None] | None = None
-           ) -> CaptureStatus:
-    """Capture until the duration, a drained STOP, or KeyboardInterrupt; the final counts."""
+def record(req: RecordRequest, on_status: Callable[[CaptureStatus], None] | None = None,
+           on_live: Callable[[LiveView], None] | None = None) -> CaptureStatus:
+    """Capture until the duration, a drained STOP, or KeyboardInterrupt; the final counts.
+    With ``req.rerun`` a live view watches the same keys on the same session (declared after
+    the recorder, so a publisher waiting for a subscriber waits for the recorder), handed to
+    ``on_live`` open when the file is finished (else closed)."""
     if req.duration_s is not None and not (math.isfinite(req.duration_s) and req.duration_s > 0):
         raise ParameterError(f"duration_s must be a positive number of seconds, got "
                              f"{req.duration_s!r}")
@@ -36,9 +44,13 @@ def record(req: RecordRequest, on_status: Callable[[CaptureStatus], None] | None
         transport = TransportConfig(listen=(DEFAULT_HUB,))  # the recorder is the hub
     cfg = CaptureConfig(out=req.out, keys=req.keys, duration_s=req.duration_s,
                         until_stop=req.until_stop)
-    with open_session(transport) as session:
+    from services.app.live import showing
+
+    with open_session(transport) as session, showing(req.rerun, on_live) as view:
         cap = Capture(session, cfg)
         cap.start()
+        if view is not None:
+            view.subscribe(session, req.keys)
         try:
             cap.wait(on_status or (lambda _st: None))
         except KeyboardInterrupt:

@@ -16,7 +16,7 @@ from learning.errors import PbdlabError
 __all__ = ["build_parser", "main"]
 
 GROUPS = ("demo", "sensors", "record", "recover", "collect", "align", "train", "run", "sim",
-          "plan", "bench", "boxes", "view", "serve", "replay", "regress")
+          "plan", "bench", "boxes", "view", "serve", "replay", "regress", "live")
 
 
 class Parser(argparse.ArgumentParser):

@@ -6,7 +6,15 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from services.cli.options import add_jobs, add_json, add_seed, number, positive_int
+from services.cli.options import (
+    add_jobs,
+    add_json,
+    add_rerun,
+    add_seed,
+    number,
+    positive_int,
+    rerun_target,
+)
 from services.cli.output import out, out_json
 
 
@@ -33,19 +41,27 @@ def register(sub: Any) -> None:
                         "along its approach axis, at most this far, before closing (default "
                         "0: a grasp in collision fails, as in the thesis)")
     add_json(b, "the row")
+    add_rerun(b, "the starting poses and plans when the bench is done (it publishes nothing "
+                 "on the bus)")
     b.set_defaults(handler=grasp)
 
 
 def grasp(args: argparse.Namespace) -> int:
     from services.app.grasp import BenchGraspRequest, bench_grasps
+    from services.cli.live import after_run, announce
 
+    rerun = rerun_target(args)
+    views: list[Any] = []
+    announce(rerun, "pbdlab bench grasp")
     row = bench_grasps(BenchGraspRequest(args.model, queries=args.queries, seed=args.seed,
                                          jobs=args.jobs, lift=not args.no_lift,
-                                         sigma=args.sigma, approach_cm=args.approach_cm))
+                                         sigma=args.sigma, approach_cm=args.approach_cm,
+                                         rerun=rerun), on_live=views.append)
     if args.json:
         out_json(row)
     else:
         out("\n".join(row_lines(row)))
+    after_run(views)
     return 0
 
 

@@ -6,7 +6,14 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from services.cli.options import add_seed, add_speed, positive_int, setup_names
+from services.cli.options import (
+    add_rerun,
+    add_seed,
+    add_speed,
+    positive_int,
+    rerun_target,
+    setup_names,
+)
 from services.cli.output import bar, out
 
 
@@ -20,6 +27,7 @@ def register(sub: Any) -> None:
     c.add_argument("--trials", type=positive_int, default=3, help="trials per setup (default 3)")
     add_seed(c)
     add_speed(c)
+    add_rerun(c, "every trial")
     c.set_defaults(handler=collect)
     c = kind.add_parser(
         "boxes", help="bimanual box grasps seen by the Kinect (thesis §5.3), a raw file per "
@@ -36,6 +44,7 @@ def register(sub: Any) -> None:
     c.add_argument("--trials", type=positive_int, default=5, help="trials per task (default 5)")
     add_seed(c)
     add_speed(c)
+    add_rerun(c, "every trial")
     c.set_defaults(handler=collect)
 
 
@@ -50,10 +59,16 @@ def collect(args: argparse.Namespace) -> int:
     elif any(is_box_setup(s) != (args.task == "boxes") for s in setups):
         raise ParameterError(f"setups {','.join(setups)}: collect {args.task} takes "
                              f"{'box tasks' if args.task == 'boxes' else 'bottle setups'} only")
+    from services.cli.live import after_run, announce
+
+    rerun = rerun_target(args)
+    announce(rerun, "pbdlab collect")
+    views: list[Any] = []
     cfg = CollectConfig(out=args.out, trials=args.trials, speed=args.speed, seed=args.seed,
-                        **({"setups": setups} if setups else {}))
+                        rerun=rerun, **({"setups": setups} if setups else {}))
     with bar("collect", "trial") as progress:
-        result = collect_dataset(cfg, progress)
+        result = collect_dataset(cfg, progress, on_live=views.append)
     for line in result.lines():
         out(line)
+    after_run(views)
     return 0 if result.ok else 1

@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING
 from services.transport import TransportConfig
 
 if TYPE_CHECKING:
+    from dashboards.live import RerunTarget
     from services.api.client import Client
 
 DEFAULT_JOBS = min(2, os.cpu_count() or 1)
@@ -80,6 +81,45 @@ def add_transport(p: argparse.ArgumentParser) -> None:
 
 def transport(args: argparse.Namespace) -> TransportConfig:
     return TransportConfig(tuple(args.connect), tuple(args.listen), args.zenoh_config)
+
+
+def add_rerun(p: argparse.ArgumentParser, what: str = "the run") -> None:
+    """``--rerun VIEWER`` and its options: a live Rerun view of ``what``."""
+    g = p.add_argument_group("Rerun live view")
+    g.add_argument("--rerun", nargs="+", metavar="VIEWER", default=None,
+                   help=f"show {what} live in Rerun: 'spawn' (a native viewer), "
+                        "'serve[:PORT]' (gRPC on PORT, default 9876, and a web viewer), or "
+                        "'connect URL' (a viewer at rerun+http://HOST:PORT/proxy), or 'none' "
+                        "(--save only)")
+    g.add_argument("--save", type=Path, default=None, metavar="FILE.rrd",
+                   help="write the live view into this .rrd file (a second session beside "
+                        "it, FILE.<session>.rrd)")
+    g.add_argument("--memory-limit", default="1GiB", metavar="SIZE",
+                   help="memory the served buffer (serve) or the viewer (spawn) may use; the "
+                        "oldest data goes first (default 1GiB)")
+    g.add_argument("--bind", default="127.0.0.1", metavar="ADDR",
+                   help="address the Rerun servers listen on (default 127.0.0.1; any other "
+                        "is reachable from the network, and warned about)")
+    g.add_argument("--web-port", type=number(0, 65535, integer=True), default=9090,
+                   metavar="PORT", help="serve: the web viewer's port (default 9090; 0: none)")
+
+
+def rerun_target(args: argparse.Namespace, default_viewer: str | None = None
+                 ) -> RerunTarget | None:
+    """The target of ``--rerun``/``--save``; None when neither was given (and no default)."""
+    from dashboards.live import RerunTarget, parse_viewer
+    from learning.errors import ParameterError
+
+    if args.rerun is None and args.save is None and default_viewer is None:
+        return None
+    try:
+        viewer, port, url = (parse_viewer(args.rerun) if args.rerun is not None
+                             else (default_viewer, None, None))
+    except ValueError as exc:
+        raise ParameterError(f"--rerun: {exc}") from None
+    return RerunTarget(viewer=viewer, port=port, url=url, save=args.save,
+                       memory_limit=args.memory_limit, bind=args.bind,
+                       web_port=int(args.web_port))
 
 
 def setup_names(text: str) -> tuple[str, ...]:

@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from services.cli.options import add_transport, number, transport
+from services.cli.options import add_rerun, add_transport, number, rerun_target, transport
 from services.cli.output import err
 
 
@@ -25,6 +25,7 @@ def register(sub: Any) -> None:
     p.add_argument("--keys", default="pbd/**", help="key expression to record (default pbd/**)")
     p.add_argument("--quiet", action="store_true", help="no status line")
     add_transport(p)
+    add_rerun(p, "what is recorded")
     p.set_defaults(handler=record)
 
 
@@ -37,15 +38,22 @@ def record(args: argparse.Namespace) -> int:
     if args.out.is_dir():
         err(f"pbdlab record: error: {args.out} is a folder; give the MCAP file to write")
         return 2
+    from services.cli.live import after_run, announce
+
+    rerun = rerun_target(args)
+    views: list[Any] = []
     tty = sys.stderr.isatty()
     err(f"recording {args.keys} into {args.out}")
+    announce(rerun, "pbdlab record")
 
     def show(st: Any) -> None:
         if not args.quiet:
             err(("\r" if tty else "") + status_line(st))
 
     final = run(RecordRequest(out=args.out, keys=args.keys, duration_s=args.duration,
-                              until_stop=args.until_stop, transport=transport(args)), show)
+                              until_stop=args.until_stop, transport=transport(args),
+                              rerun=rerun), show, on_live=views.append)
     for line in summary_lines(args.out, final):
         err(line)
+    after_run(views)
     return 0

@@ -9,11 +9,13 @@ from typing import Any
 from services.cli.options import (
     add_api,
     add_json,
+    add_rerun,
     add_seed,
     add_transport,
     api_client,
     number,
     positive_int,
+    rerun_target,
     transport,
 )
 from services.cli.output import err, out, out_json
@@ -51,6 +53,7 @@ def register(sub: Any) -> None:
     add_transport(r)
     add_api(r, "every turning tick is one request to its control session, the robot runs "
                "here")
+    add_rerun(r, "the run (robot state, F/T, responsibilities on the bus)")
     r.set_defaults(handler=bottle)
 
     r = kind.add_parser(
@@ -78,11 +81,13 @@ def register(sub: Any) -> None:
     add_seed(r, "sampling")
     add_json(r)
     add_api(r, "the mixture and the motion come from the service, the robot runs here")
+    add_rerun(r, "the box run when it is done (it publishes nothing on the bus)")
     r.set_defaults(handler=boxes)
 
 
 def bottle(args: argparse.Namespace) -> int:
     from services.app.bottle import RunRequest, run_bottle
+    from services.cli.live import after_run, announce
 
     req = RunRequest(model=args.model, bottle=args.bottle, tight=args.tight,
                      single=args.single_gmm, max_cycles=args.max_cycles, out=args.out,
@@ -96,6 +101,9 @@ def bottle(args: argparse.Namespace) -> int:
 
     from services.app.store import DEFAULT_STORE
 
+    rerun = rerun_target(args)
+    views: list[Any] = []
+    announce(rerun, "pbdlab run bottle")
     if not args.json:
         kind = "one GMM over all data" if args.single_gmm else "MOSAIC modules"
         state = " (loosely screwed)" if req.loose else ""
@@ -104,10 +112,11 @@ def bottle(args: argparse.Namespace) -> int:
     if args.api is not None:
         with api_client(args) as api, api.stepper(str(args.model),
                                                   single=args.single_gmm) as remote:
-            result = run_bottle(req, on_cycle=show, controller=(remote, remote.config))
+            result = run_bottle(req, on_cycle=show, controller=(remote, remote.config),
+                                rerun=rerun, on_live=views.append)
     else:
         DEFAULT_STORE.load(args.model, "bottle")  # a bad folder is refused before it starts
-        result = run_bottle(req, on_cycle=show)
+        result = run_bottle(req, on_cycle=show, rerun=rerun, on_live=views.append)
     if args.json:
         out_json(result.to_json())
     else:
@@ -120,21 +129,32 @@ def bottle(args: argparse.Namespace) -> int:
         for path, what in ((args.out, "recording"), (args.rrd, "Rerun file")):
             if path is not None:
                 out(f"{what}: {path}")
+    after_run(views)
     return 0 if result.opened else 1
 
 
 def boxes(args: argparse.Namespace) -> int:
     from services.app.boxes import LiftBoxRequest, lift
+    from services.cli.live import after_run, announce
     from services.cli.output import lines_progress
 
     kind = "size" if args.size is not None else "height"
     value_m = float(args.size if args.size is not None else args.height)
+    rerun = rerun_target(args)
+    views: list[Any] = []
     if args.api is not None:
+        if rerun is not None:
+            from learning.errors import ParameterError
+
+            raise ParameterError("--rerun and --save need the model folder here (the view "
+                                 "shows its primitives); they cannot be used with --api")
         res = _boxes_remote(args, kind, value_m)
     else:
+        announce(rerun, "pbdlab run boxes")
         res = lift(LiftBoxRequest(model=Path(args.model), kind=kind, value_m=value_m,
                                   effects=args.effects, allow_extrapolation=args.extrapolate,
-                                  seed=args.seed, rrd=args.rrd), progress=lines_progress())
+                                  seed=args.seed, rrd=args.rrd, rerun=rerun),
+                   progress=lines_progress(), on_live=views.append)
     if args.json:
         out_json(res)
     else:
@@ -143,6 +163,7 @@ def boxes(args: argparse.Namespace) -> int:
         out(f"box {kind} {100 * value_m:.1f} cm: {mix_text} → {verdict}; box rose "
             f"{100 * res['lifted_m']:.1f} cm, slip {1000 * res['slip_m']:.1f} mm"
             + (f"; Rerun file: {args.rrd}" if args.rrd else ""))
+    after_run(views)
     return 0 if res["success"] else 1
 
 

@@ -6,12 +6,14 @@ import argparse
 from typing import Any
 
 from services.cli.options import (
+    add_rerun,
     add_seed,
     add_speed,
     add_transport,
     number,
     one_setup,
     positive_int,
+    rerun_target,
     transport,
 )
 from services.cli.output import err, out_json
@@ -48,6 +50,7 @@ def register(sub: Any) -> None:
     r.add_argument("--wait-subscribers", type=number(0), default=0.0, metavar="S",
                    help="wait up to S seconds for a subscriber (a recorder) before starting")
     add_transport(r)
+    add_rerun(r, "the demonstration")
     r.set_defaults(handler=rig)
     for name in DEVICES:
         d = dev.add_parser(name, help=f"run the {name} device: plays every session START "
@@ -70,10 +73,21 @@ def rig(args: argparse.Namespace) -> int:
     cfg = RigConfig(setup=args.setup, trial=args.trial, seed=args.seed, speed=args.speed,
                     rig=args.rig, devices=here, external=args.external,
                     wait_subscribers_s=args.wait_subscribers)
+    from services.app.live import await_subscriber, watching
+    from services.cli.live import after_run, announce
+
+    rerun = rerun_target(args)
+    announce(rerun, "pbdlab sensors rig")
+    views: list[Any] = []
     with open_session(transport(args)) as session:
-        result = run_rig(session, cfg, status=err)
+        if rerun is not None and args.wait_subscribers > 0:
+            # The view's own subscriber must not count as the one the rig waits for.
+            await_subscriber(session, f"pbd/{args.rig}/session", args.wait_subscribers)
+        with watching(session, rerun, f"pbd/{args.rig}/**", views.append):
+            result = run_rig(session, cfg, status=err)
     out_json({"session_id": result.plan.session_id, "published": result.published,
               "wall_s": round(result.wall_s, 3)})
+    after_run(views)
     return 0
 
 

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from services.cli.options import number, positive_int
+from services.cli.options import add_rerun, number, positive_int, rerun_target
 from services.cli.output import err
 
 
@@ -44,6 +44,7 @@ def register(sub: Any) -> None:
                    help="allow browser calls from this origin (repeatable; default none)")
     p.add_argument("--log-level", choices=("critical", "error", "warning", "info", "debug"),
                    default="warning", help="uvicorn's log level (default warning)")
+    add_rerun(p, "every bottle control session (its steps in the run layout)")
     p.set_defaults(handler=serve)
 
 
@@ -64,9 +65,18 @@ def serve(args: argparse.Namespace) -> int:
                            max_body_bytes=int(args.max_body_mb * (1 << 20)),
                            cors_origins=tuple(args.cors_origin))
     check(config, args.host)
+    from dashboards.live import describe
+    from services.cli.live import announce
+
+    rerun = rerun_target(args)
+    if rerun is not None and args.workers > 1:
+        raise ParameterError("--rerun shows the control sessions of one worker: use "
+                             "--workers 1")
+    announce(rerun, "pbdlab serve")
     err(f"pbdlab serve: http://{args.host}:{args.port} (models {args.models}"
         f"{f', datasets {args.data}' if args.data else ''}"
         f"{', token required' if token else ''}); docs at /docs; Ctrl-C stops")
     serve(config, host=args.host, port=int(args.port), workers=args.workers,
-          log_level=args.log_level, access_log=args.log_level in ("info", "debug"))
+          log_level=args.log_level, access_log=args.log_level in ("info", "debug"),
+          rerun=rerun, on_live=lambda st: err("\n".join(describe(st))))
     return 0
