@@ -10,6 +10,7 @@ import re
 import signal
 import socket
 import subprocess
+import sys
 import time
 import uuid
 from collections.abc import Sequence
@@ -199,7 +200,7 @@ def _start_rerun(args: list[str], host: str, port: int, what: str) -> subprocess
     _check_free(host, port, what)
     proc = subprocess.Popen([rerun_binary(), *args], stdin=subprocess.DEVNULL,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                            start_new_session=True)
+                            start_new_session=True, preexec_fn=_die_with_parent)
     deadline = time.monotonic() + 30.0
     while time.monotonic() < deadline:
         if proc.poll() is not None:
@@ -214,6 +215,16 @@ def _start_rerun(args: list[str], host: str, port: int, what: str) -> subprocess
             time.sleep(0.1)
     end_group(proc)
     raise LiveError(f"the {what} did not listen on {host}:{port} within 30 s")
+
+
+def _die_with_parent() -> None:
+    """In the child before exec: on Linux, SIGTERM when the process that started it dies, so
+    a killed view leaves no viewer serving in its own process group."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        pr_set_pdeathsig = 1
+        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGTERM)
 
 
 def end_group(proc: subprocess.Popen[bytes], grace_s: float = 3.0) -> None:

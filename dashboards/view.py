@@ -17,21 +17,20 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import TracebackType
 from typing import TYPE_CHECKING
-from urllib.parse import quote
 
 import rerun as rr
 import rerun.blueprint as rrb
 
 from dashboards import aligned, raw
+from dashboards.live_viewer import DEFAULT_WEB_PORT
 from dashboards.rrd import save_to
 from recorder.arrays import RecordingArrays
 from recorder.reading import RecordingReadError, read_recording
 
 if TYPE_CHECKING:
+    from dashboards.live_viewer import Viewer
     from recorder.aligned_io import AlignedFile
 
-DEFAULT_GRPC_PORT = 9876
-DEFAULT_WEB_PORT = 9090
 
 ViewError = RecordingReadError
 
@@ -93,10 +92,13 @@ class LiveView:
     native: bool
     summary: ViewSummary
     recording: rr.RecordingStream = field(repr=False)
+    viewer: Viewer | None = field(default=None, repr=False)
 
     def close(self) -> None:
-        """Stop the gRPC server (a native viewer keeps what it received)."""
+        """Stop the gRPC server and the web viewer (a native viewer keeps what it received)."""
         self.recording.disconnect()
+        if self.viewer is not None:
+            self.viewer.close()
 
     def __enter__(self) -> LiveView:
         return self
@@ -227,13 +229,15 @@ def serve(
     application_id: str = "pbdlab",
     rig: str | None = None,
     server_memory_limit: str = "1GiB",
+    bind: str = "127.0.0.1",
 ) -> LiveView:
     """Show a recording (raw or aligned) live: a native viewer if there is a display, else the
     web viewer.
 
-    The servers bind all interfaces (Rerun's choice; the SDK has no bind option). The gRPC
-    server runs until :meth:`LiveView.close`, the web viewer's HTTP server until the process
-    exits; keep the returned object for as long as the view should have data.
+    The servers listen on ``bind``, loopback by default, through the live view's
+    :class:`~dashboards.live_viewer.Viewer` (the SDK's ``serve_grpc``, ``serve_web_viewer``
+    and ``spawn`` bind every interface). The gRPC server and the web viewer run until
+    :meth:`LiveView.close`; keep the returned object for as long as the view should have data.
 
     Parameters
     ----------
@@ -241,28 +245,17 @@ def serve(
     grpc_port : gRPC proxy port, default 9876.
     native : force the native viewer (True) or the web viewer (False); default: has a display.
     """
+    from dashboards.live_viewer import RerunTarget, Viewer
+
     board = _open(mcap_path, rig)
-    grpc_port = DEFAULT_GRPC_PORT if grpc_port is None else grpc_port
     native = has_display() if native is None else native
+    viewer = Viewer(RerunTarget(viewer="spawn" if native else "serve", port=grpc_port,
+                                memory_limit=server_memory_limit, bind=bind,
+                                web_port=DEFAULT_WEB_PORT if web_port is None else web_port))
+    viewer.start()
     rec = rr.RecordingStream(application_id, recording_id=board.recording_id)
-    bp = board.blueprint
-    if native:
-        bundled = Path(sys.executable).with_name("rerun")
-        rr.spawn(
-            port=grpc_port,
-            server_memory_limit=server_memory_limit,
-            executable_path=str(bundled) if bundled.exists() else None,
-            default_blueprint=bp,
-            recording=rec,
-        )
-        url = f"rerun+http://127.0.0.1:{grpc_port}/proxy"
-    else:
-        grpc_url = rec.serve_grpc(
-            grpc_port=grpc_port, default_blueprint=bp, server_memory_limit=server_memory_limit
-        )
-        web_port = DEFAULT_WEB_PORT if web_port is None else web_port
-        rr.serve_web_viewer(web_port=web_port, open_browser=False, connect_to=grpc_url)
-        url = f"http://127.0.0.1:{web_port}/?url={quote(grpc_url, safe='')}"
+    rec.set_sinks(*viewer.sinks(), default_blueprint=board.blueprint)
     board.log(rec, None)
     rec.flush()
-    return LiveView(url=url, native=native, summary=board.summary, recording=rec)
+    url = viewer.web_url or viewer.url or ""
+    return LiveView(url=url, native=native, summary=board.summary, recording=rec, viewer=viewer)
