@@ -32,18 +32,33 @@ CYCLES = "/cycles"
 _MODULE_RGB = ((214, 39, 40), (44, 160, 44), (31, 119, 180), (255, 127, 14), (148, 103, 189))
 
 
+def _whole_run() -> list[rrb.VisibleTimeRange]:
+    """Every tick on either timeline, not the window around the cursor (Rerun's default for
+    a sequence timeline), so all the cycles show at once."""
+    return [rrb.VisibleTimeRange(timeline, start=rrb.TimeRangeBoundary.infinite(),
+                                 end=rrb.TimeRangeBoundary.infinite())
+            for timeline in (DISPLACEMENT, TIME)]
+
+
 def blueprint() -> rrb.Blueprint:
-    """Displacement over time on top; torque and responsibilities over displacement below."""
+    """Displacement over time on top; torque and responsibilities over displacement below.
+
+    The cap's displacement is plotted on ``t`` only: it shows when the time panel is on
+    ``t`` (the view's name says so); the other plots show on either timeline."""
+    whole = _whole_run()
     return rrb.Blueprint(
         rrb.Vertical(
-            rrb.TimeSeriesView(name="Cap displacement (rad) over time (s)", origin=CAP),
+            rrb.TimeSeriesView(name="Cap displacement (rad) over time (s; time panel on t)",
+                               origin=CAP, time_ranges=whole),
             rrb.Horizontal(
-                rrb.TimeSeriesView(name="Torque (N·m) over displacement (mrad)", origin=TORQUE),
+                rrb.TimeSeriesView(name="Torque (N·m) over displacement (mrad)", origin=TORQUE,
+                                   time_ranges=whole),
                 rrb.TimeSeriesView(name="Responsibility factors over displacement (mrad)",
-                                   origin=RESPONSIBILITY),
+                                   origin=RESPONSIBILITY, time_ranges=whole),
             ),
             rrb.Horizontal(
-                rrb.TimeSeriesView(name="Grip force (N) over displacement (mrad)", origin=GRIP),
+                rrb.TimeSeriesView(name="Grip force (N) over displacement (mrad)", origin=GRIP,
+                                   time_ranges=whole),
                 rrb.TextLogView(name="Cycles", origin=CYCLES),
             ),
             row_shares=[2, 3, 2],

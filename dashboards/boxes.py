@@ -2,9 +2,10 @@
 
 Left: the proto-symbol space in 3-D, one labelled point per primitive (``/space/protos``)
 and the mixture that made the motion (``/space/mixture``, the coefficient-weighted point).
-Right: the generated arm angles, one series per joint (``/angles/generated/<joint>``), beside
-the demonstrations' mean motion of each primitive in the mixture
-(``/angles/<primitive>/<joint>``), all on the timeline ``t`` (s from the motion's start). A
+Right: the generated arm angles, one series per joint (``/angles/<arm>/generated/<joint>``,
+arm ``left`` or ``right``), beside the demonstrations' mean motion of each primitive in the
+mixture (``/angles/<arm>/<primitive>/<joint>``), all on the timeline ``t`` (s from the
+motion's start). A
 box run adds the box centre and the two palms in 3-D (``/world``) on the same timeline.
 """
 
@@ -37,23 +38,24 @@ def blueprint(with_world: bool) -> rrb.Blueprint:
         rrb.Horizontal(
             rrb.Vertical(*left),
             rrb.Vertical(
+                # An entity filter takes /** only at its end, so each arm has its subtree.
                 rrb.TimeSeriesView(name="Left arm angles (rad) over time (s)",
-                                   origin=ANGLES, contents=[f"{ANGLES}/**/l_*"]),
+                                   origin=f"{ANGLES}/left"),
                 rrb.TimeSeriesView(name="Right arm angles (rad) over time (s)",
-                                   origin=ANGLES, contents=[f"{ANGLES}/**/r_*"]),
+                                   origin=f"{ANGLES}/right"),
             ),
         ),
         rrb.TimePanel(timeline=TIME),
     )
 
 
-def _series(rec: rr.RecordingStream, root: str, t_s: np.ndarray, angles: np.ndarray,
+def _series(rec: rr.RecordingStream, source: str, t_s: np.ndarray, angles: np.ndarray,
             color: tuple[int, int, int], width: float, strict: bool | None) -> None:
     index = [rr.TimeColumn(TIME, duration=np.round(np.asarray(t_s) * 1e9)
                            .astype("timedelta64[ns]"))]
     for j, name in enumerate(ANGLE_NAMES):
-        path = f"{root}/{name}"
-        rec.log(path, rr.SeriesLines(names=f"{root.rsplit('/', 1)[-1]} {name}",
+        path = f"{ANGLES}/{'left' if name.startswith('l_') else 'right'}/{source}/{name}"
+        rec.log(path, rr.SeriesLines(names=f"{source} {name}",
                                      colors=[color], widths=[width]), static=True, strict=strict)
         rec.send_columns(path, index, rr.Scalars.columns(scalars=angles[:, j]), strict=strict)
 
@@ -76,9 +78,9 @@ def log_motion(rec: rr.RecordingStream, *, labels: list[str], primitives: list[s
     for i, name in enumerate(primitives):
         if name in demos and coefficients.get(name, 0.0) != 0.0:
             d = demos[name]
-            _series(rec, f"{ANGLES}/{name}", np.arange(len(d)) / rate_hz, d, colors[i], 1.0,
+            _series(rec, name, np.arange(len(d)) / rate_hz, d, colors[i], 1.0,
                     strict)
-    _series(rec, f"{ANGLES}/generated", t_s, angles, (0, 0, 0), 2.5, strict)
+    _series(rec, "generated", t_s, angles, (0, 0, 0), 2.5, strict)
 
 
 def _demo_means(model: Any) -> dict[str, np.ndarray]:

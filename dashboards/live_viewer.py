@@ -10,7 +10,6 @@ import re
 import signal
 import socket
 import subprocess
-import sys
 import time
 import uuid
 from collections.abc import Sequence
@@ -198,9 +197,10 @@ def rerun_binary() -> str:
 def _start_rerun(args: list[str], host: str, port: int, what: str) -> subprocess.Popen[bytes]:
     """The Rerun binary with ``args`` in its own process group, once ``port`` answers."""
     _check_free(host, port, what)
+    # The binary itself, not the wrapper on PATH, in this process's group: whatever ends
+    # the group (a terminal's Ctrl-C, a supervisor's killpg) ends the viewer too.
     proc = subprocess.Popen([rerun_binary(), *args], stdin=subprocess.DEVNULL,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                            start_new_session=True, preexec_fn=_die_with_parent)
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 30.0
     while time.monotonic() < deadline:
         if proc.poll() is not None:
@@ -217,24 +217,20 @@ def _start_rerun(args: list[str], host: str, port: int, what: str) -> subprocess
     raise LiveError(f"the {what} did not listen on {host}:{port} within 30 s")
 
 
-def _die_with_parent() -> None:
-    """In the child before exec: on Linux, SIGTERM when the process that started it dies, so
-    a killed view leaves no viewer serving in its own process group."""
-    if sys.platform.startswith("linux"):
-        import ctypes
-
-        pr_set_pdeathsig = 1
-        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGTERM)
-
-
 def end_group(proc: subprocess.Popen[bytes], grace_s: float = 3.0) -> None:
-    """End ``proc`` and its process group (started with ``start_new_session``): SIGTERM,
-    then SIGKILL after ``grace_s``. The ``rerun`` on PATH is a wrapper around a binary, and
-    ending only the wrapper would leave the binary running."""
-    if proc.poll() is None:
-        os.killpg(proc.pid, signal.SIGTERM)
-        try:
-            proc.wait(grace_s)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
+    """End ``proc``, with its process group when it leads one (``start_new_session``):
+    SIGTERM, then SIGKILL after ``grace_s``. A wrapper such as the ``rerun`` on PATH runs its
+    binary as a child, and ending only the wrapper would leave the binary running."""
+    if proc.poll() is not None:
+        return
+    try:
+        leads = os.getpgid(proc.pid) == proc.pid
+    except ProcessLookupError:
+        return
+    send = (lambda sig: os.killpg(proc.pid, sig)) if leads else proc.send_signal
+    send(signal.SIGTERM)
+    try:
+        proc.wait(grace_s)
+    except subprocess.TimeoutExpired:
+        send(signal.SIGKILL)
+        proc.wait()
