@@ -40,6 +40,12 @@ def _whole_run() -> list[rrb.VisibleTimeRange]:
             for timeline in (DISPLACEMENT, TIME)]
 
 
+def _whole_axis() -> rrb.TimeAxis:
+    """The x axis over every tick: a live view otherwise follows the newest one."""
+    return rrb.TimeAxis(view_range=rrb.TimeRange(start=rrb.TimeRangeBoundary.infinite(),
+                                                 end=rrb.TimeRangeBoundary.infinite()))
+
+
 def blueprint() -> rrb.Blueprint:
     """Displacement over time on top; torque and responsibilities over displacement below.
 
@@ -49,16 +55,16 @@ def blueprint() -> rrb.Blueprint:
     return rrb.Blueprint(
         rrb.Vertical(
             rrb.TimeSeriesView(name="Cap displacement (rad) over time (s; time panel on t)",
-                               origin=CAP, time_ranges=whole),
+                               origin=CAP, time_ranges=whole, axis_x=_whole_axis()),
             rrb.Horizontal(
                 rrb.TimeSeriesView(name="Torque (N·m) over displacement (mrad)", origin=TORQUE,
-                                   time_ranges=whole),
+                                   time_ranges=whole, axis_x=_whole_axis()),
                 rrb.TimeSeriesView(name="Responsibility factors over displacement (mrad)",
-                                   origin=RESPONSIBILITY, time_ranges=whole),
+                                   origin=RESPONSIBILITY, time_ranges=whole, axis_x=_whole_axis()),
             ),
             rrb.Horizontal(
                 rrb.TimeSeriesView(name="Grip force (N) over displacement (mrad)", origin=GRIP,
-                                   time_ranges=whole),
+                                   time_ranges=whole, axis_x=_whole_axis()),
                 rrb.TextLogView(name="Cycles", origin=CYCLES),
             ),
             row_shares=[2, 3, 2],

@@ -127,10 +127,15 @@ def test_more_gaussians_than_grasps_is_one_line_naming_the_parameter(models: Mod
     assert "n_components" in last_line(res.stderr) and "900" in last_line(res.stderr)
 
 
-def test_bench_plans_and_executes_and_prints_the_table_3_1_row(models: Models) -> None:
+def test_bench_plans_and_executes_and_prints_the_table_3_1_row(models: Models,
+                                                               tmp_path: Path) -> None:
+    rrd = tmp_path / "bench.rrd"  # --save: the live view's file of the bench, as it ends
     res = run_cli("bench", "grasp", "--model", str(models.cylinder), "--queries", "40",
-                  "--json", timeout=300)
+                  "--json", "--save", str(rrd), timeout=300)
     assert res.returncode == 0, res.stderr
+    from tests.test_live import rows, verified
+
+    assert verified(rrd, tmp_path) and sum(rows(rrd).values()) > 0
     row = json.loads(res.stdout)
     manifest = json.loads((models.cylinder / "manifest.json").read_text())
     assert row["queries"] == 40 and row["components"] == 4

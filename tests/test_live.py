@@ -240,3 +240,19 @@ def test_a_bad_viewer_is_one_line_and_exit_2() -> None:
     assert done.returncode == 2
     assert done.stderr.strip() == ("pbdlab live: error: --rerun: serve: expected a port in "
                                    "[1, 65535], got 'http'")
+
+
+def test_sensors_rig_with_rerun_saves_the_demonstration_it_plays(tmp_path: Path) -> None:
+    """``--rerun``/``--save`` on a command: the rig's own session is watched in process and
+    its demonstration lands in the raw layout's file, the Kinect skeleton frame by frame."""
+    from services.sim import devices
+    from services.sim.setups import make_demonstration
+    from tests.conftest import run_cli
+
+    out = tmp_path / "rig.rrd"
+    res = run_cli("sensors", "rig", "--setup", "box_small", "--speed", "max", "--rerun", "none",
+                  "--save", str(out), "--listen", free_loopback_endpoint(), timeout=300)
+    assert res.returncode == 0, res.stderr
+    assert verified(out, tmp_path)
+    sent = devices.sample_device(make_demonstration("box_small", 1, 0), "kinect")
+    assert rows(out)["/kinect/skeleton"] == len(sent.t_s)  # every frame the Kinect published
