@@ -256,3 +256,31 @@ def test_sensors_rig_with_rerun_saves_the_demonstration_it_plays(tmp_path: Path)
     assert verified(out, tmp_path)
     sent = devices.sample_device(make_demonstration("box_small", 1, 0), "kinect")
     assert rows(out)["/kinect/skeleton"] == len(sent.t_s)  # every frame the Kinect published
+
+
+def test_serve_with_rerun_shows_each_control_session_in_the_run_layout(
+        tmp_path: Path, procs: Procs) -> None:
+    """``serve --rerun none --save``: a control session's ticks reach the run layout's file,
+    which is whole once the service ends on SIGTERM."""
+    import shutil
+
+    from services.api.client import Client
+    from tests.conftest import REPO, start_service
+
+    models = tmp_path / "models"
+    models.mkdir()
+    shutil.copytree(REPO / "tests" / "data" / "regress" / "models" / "bottle", models / "bottle")
+    out = tmp_path / "serve.rrd"
+    url = start_service(procs, models, "--rerun", "none", "--save", str(out))
+    service = procs.procs[-1]
+    with Client(url) as client:
+        sid = client.open_session("bottle")["id"]
+        for i in range(30):
+            client.step("bottle", sid, 0.01 * i, 0.3, 8.0)
+        client.close_session("bottle", sid)
+    time.sleep(1.0)  # the view drains every 100 ms
+    service.send_signal(signal.SIGTERM)
+    assert service.wait(timeout=60) == 0
+    assert verified(out, tmp_path)
+    entities = rows(out)
+    assert entities["/torque/cycles/1"] == 30 and entities["/grip_force/cycles/1"] == 30
