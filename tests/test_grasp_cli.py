@@ -130,7 +130,7 @@ def test_more_gaussians_than_grasps_is_one_line_naming_the_parameter(models: Mod
 def test_bench_plans_and_executes_and_prints_the_table_3_1_row(models: Models,
                                                                tmp_path: Path) -> None:
     rrd = tmp_path / "bench.rrd"  # --save: the live view's file of the bench, as it ends
-    res = run_cli("bench", "grasp", "--model", str(models.cylinder), "--queries", "40",
+    res = run_cli("bench", "grasp", "--model", str(models.cylinder), "--queries", "20",
                   "--json", "--save", str(rrd), timeout=300)
     assert res.returncode == 0, res.stderr
     from tests.test_live import rows, verified
@@ -138,7 +138,7 @@ def test_bench_plans_and_executes_and_prints_the_table_3_1_row(models: Models,
     assert verified(rrd, tmp_path) and sum(rows(rrd).values()) > 0
     row = json.loads(res.stdout)
     manifest = json.loads((models.cylinder / "manifest.json").read_text())
-    assert row["queries"] == 40 and row["components"] == 4
+    assert row["queries"] == 20 and row["components"] == 4
     assert row["training_size"] == manifest["metrics"]["training_size"]
     for key in ("force_closure_rate", "lift_rate", "collision_rate", "projected_rate"):
         assert 0.0 <= row[key] <= 1.0

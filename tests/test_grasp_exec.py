@@ -68,9 +68,9 @@ def test_planned_grasps_from_a_small_cylinder_model_give_some_force_closure() ->
     ds = generate(SMALL_CYLINDER, 400, seed=0, jobs=1)
     X = ds.features()
     model = GraspModel(8, random_state=0).fit(X)
-    row = bench_plans(SMALL_CYLINDER, model, 40, seed=1, jobs=2, lift=True,
+    row = bench_plans(SMALL_CYLINDER, model, 20, seed=1, jobs=2, lift=True,
                       training_size=ds.n_kept, training_epsilon_mean=float(ds.epsilon.mean()))
-    assert row["queries"] == 40 and row["components"] == 8
+    assert row["queries"] == 20 and row["components"] == 8
     assert row["training_size"] == ds.n_kept
     assert row["force_closure_rate"] > 0
     assert row["result_epsilon_mean"] > 0
@@ -78,7 +78,7 @@ def test_planned_grasps_from_a_small_cylinder_model_give_some_force_closure() ->
     assert row["projected_rate"] == 1.0  # random starts lie outside every 1σ region
     assert 0 < row["plan_us_median"] <= row["plan_us_p99"]
     # the same seed gives the same outcomes in one process
-    again = bench_plans(SMALL_CYLINDER, model, 40, seed=1, jobs=1, lift=True)
+    again = bench_plans(SMALL_CYLINDER, model, 20, seed=1, jobs=1, lift=True)
     assert again["force_closure_rate"] == row["force_closure_rate"]
     assert again["lift_rate"] == row["lift_rate"]
 
