@@ -96,33 +96,46 @@ class Counter:
         return self.expect / (self.last - self.first)
 
 
-def throughput(src: Path, loops: int) -> tuple[float, float, int, int]:
-    """(replay msg/s, ceiling msg/s, messages, payload bytes) of one run each."""
+def throughput(src: Path, loops: int, ceiling_first: bool = False
+               ) -> tuple[float, float, int, int]:
+    """(replay msg/s, ceiling msg/s, messages, payload bytes) of one run each; the two in
+    either order (alternate it across runs: the first of a pair can pay for warm-up)."""
     sched = schedule(load(src), ReplayConfig(speed=0.0, loop=loops, wait_subscribers_s=30))
     n = len(sched) * loops
     endpoint = free_loopback_endpoint()
     with open_session(TransportConfig(listen=(endpoint,))) as hub, \
             open_session(TransportConfig(connect=(endpoint,))) as peer:
-        counter = Counter(hub, n)
-        play(peer, sched, ReplayConfig(speed=0.0, loop=loops, wait_subscribers_s=30))
-        replay_rate = counter.rate()
 
-        pubs = {(st.key, st.encoding): declare_publisher(peer, st.key, st.encoding)
-                for st in sched.streams}
-        stream_pub = [pubs[(st.key, st.encoding)] for st in sched.streams]
-        items = [(stream_pub[w], sched.payload(i), sched.attachments[i])
-                 for i, w in enumerate(sched.stream.tolist())]
-        counter = Counter(hub, n)
-        deadline = time.monotonic() + 30
-        while not all(p.matching_status.matching  # type: ignore[attr-defined]
-                      for p in pubs.values()) and time.monotonic() < deadline:
-            time.sleep(0.01)
-        for _ in range(loops):
-            for pub, payload, att in items:
-                pub.put(payload, attachment=att)
-        ceiling_rate = counter.rate()
-        for p in pubs.values():
-            p.undeclare()
+        def replayed() -> float:
+            counter = Counter(hub, n)
+            play(peer, sched, ReplayConfig(speed=0.0, loop=loops, wait_subscribers_s=30))
+            return counter.rate()
+
+        def ceiling() -> float:
+            pubs = {(st.key, st.encoding): declare_publisher(peer, st.key, st.encoding)
+                    for st in sched.streams}
+            stream_pub = [pubs[(st.key, st.encoding)] for st in sched.streams]
+            items = [(stream_pub[w], sched.payload(i), sched.attachments[i])
+                     for i, w in enumerate(sched.stream.tolist())]
+            counter = Counter(hub, n)
+            deadline = time.monotonic() + 30
+            while not all(p.matching_status.matching  # type: ignore[attr-defined]
+                          for p in pubs.values()) and time.monotonic() < deadline:
+                time.sleep(0.01)
+            for _ in range(loops):
+                for pub, payload, att in items:
+                    pub.put(payload, attachment=att)
+            rate = counter.rate()
+            for p in pubs.values():
+                p.undeclare()
+            return rate
+
+        if ceiling_first:
+            ceiling_rate = ceiling()
+            replay_rate = replayed()
+        else:
+            replay_rate = replayed()
+            ceiling_rate = ceiling()
     return replay_rate, ceiling_rate, n, sched.bytes * loops
 
 
@@ -148,7 +161,8 @@ def main() -> None:
               f"p99 {np.percentile(pooled, 99) * 1e6:8.1f} µs")
 
         full = record(root / "full.mcap", args.setup, 0.0, None)
-        runs = [throughput(full, args.loops) for _ in range(args.repeats)]
+        runs = [throughput(full, args.loops, ceiling_first=k % 2 == 1)
+                for k in range(args.repeats)]
         for r, (rep, ceil, n, nbytes) in enumerate(runs, 1):
             print(f"(b) run {r}: replay {rep:,.0f} msg/s ({rep * nbytes / n / 1e6:.1f} MB/s), "
                   f"raw put loop {ceil:,.0f} msg/s ({ceil * nbytes / n / 1e6:.1f} MB/s), "
