@@ -8,6 +8,7 @@ Everything is on one timeline, ``receive_time``: host receive time since the fir
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -105,11 +106,26 @@ class ColumnLogger(StreamLogger):
         self.rec.send_columns(path, index, columns, strict=self.strict)
 
 
+# The static archetypes are built once per name: the live view logs every batch, and
+# building them was a tenth of its drain (py-spy, b3c2 at the rig's rate).
+@functools.lru_cache(maxsize=256)
+def _series_lines(*names: str) -> rr.SeriesLines:
+    return rr.SeriesLines(names=names[0] if len(names) == 1 else list(names))
+
+
+@functools.lru_cache(maxsize=16)
+def _joint_context(*joint_names: str) -> rr.AnnotationContext:
+    """Joint names in one annotation context; each point carries only its joint index."""
+    joints = rr.ClassDescription(info=(0, "joint"),
+                                 keypoint_annotations=list(enumerate(joint_names)))
+    return rr.AnnotationContext([joints])
+
+
 def _log_wrench(out: ColumnLogger, w: Wrench) -> None:
     for quantity, values, unit in (("force", w.force_n, "N"), ("torque", w.torque_nm, "N·m")):
         for axis, column in zip("xyz", values.T, strict=True):
             path = f"/ft/{quantity}_{axis}"
-            out.static(path, rr.SeriesLines(names=f"{quantity}_{axis} ({unit})"))
+            out.static(path, _series_lines(f"{quantity}_{axis} ({unit})"))
             out.columns(path, w.receive_ns, rr.Scalars.columns(scalars=column))
 
 
@@ -117,10 +133,10 @@ def _log_tactile(out: ColumnLogger, t: Tactile) -> None:
     n_frames, n_patches = t.pressure_kpa.shape
     total = t.total_force_n()
     if total is not None:
-        out.static(TACTILE_SUM, rr.SeriesLines(names="tactile Σ p·A (N)"))
+        out.static(TACTILE_SUM, _series_lines("tactile Σ p·A (N)"))
         out.columns(TACTILE_SUM, t.receive_ns, rr.Scalars.columns(scalars=total))
     if n_patches:
-        out.static(TACTILE_PATCHES, rr.SeriesLines(names=list(t.patch_names)))
+        out.static(TACTILE_PATCHES, _series_lines(*t.patch_names))
         columns = rr.Scalars.columns(scalars=t.pressure_kpa.astype(np.float64).ravel())
         lengths = np.full(n_frames, n_patches)
         out.columns(TACTILE_PATCHES, t.receive_ns, columns.partition(lengths=lengths))
@@ -137,10 +153,7 @@ def _log_poses(out: ColumnLogger, body: str, p: Poses) -> None:
 
 def _log_skeleton(out: ColumnLogger, s: Skeleton) -> None:
     path = SKELETON
-    # Joint names live in one annotation context; each point carries only its joint index.
-    names = list(enumerate(s.joint_names))
-    joints = rr.ClassDescription(info=(0, "joint"), keypoint_annotations=names)
-    out.static(path, rr.AnnotationContext([joints]))
+    out.static(path, _joint_context(*s.joint_names))
     seen = (s.state > 0) & np.isfinite(s.position_m).all(axis=2)
     frame, joint = np.nonzero(seen)
     tracked = s.state[frame, joint] == 2
