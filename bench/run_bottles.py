@@ -10,7 +10,12 @@ reported and the bench goes on (exit code 0: it is a measurement).
 ``--model DIR`` takes a folder written by ``pbdlab train bottle``; without it the 7 training
 setups × 3 trials are simulated (seed 0), aligned and trained on first (not timed).
 
+``--seeds 1,2,3,4,5`` instead trains one model per dataset seed (the defaults each time) and
+runs the modular model on b1, b4 loose, b4 tight, b5 and b6 with each: the seed × bottle
+table of which opened, and whether cluster 3 leads on b1 and cluster 2 on b4.
+
     python -m bench.run_bottles [--model DIR] [--json OUT]
+    python -m bench.run_bottles --seeds 1,2,3,4,5 [--json OUT]
 """
 
 from __future__ import annotations
@@ -29,10 +34,11 @@ BOTTLES = ("b1", "b4", "b5", "b6")
 EXPECTED = {"b1": "cluster3", "b4": "cluster2"}  # thesis §4.4: the module that should lead
 
 
-def run_one(model: Path, bottle: str, single: bool) -> dict[str, Any]:
+def run_one(model: Path, bottle: str, single: bool, *, tight: bool = False) -> dict[str, Any]:
     """One run's JSON result plus ``wall_s``; ``error`` instead when it printed none."""
     cmd = [sys.executable, "-m", "services.cli", "run", "bottle", "--model", str(model),
-           "--bottle", bottle, "--json"] + (["--single-gmm"] if single else [])
+           "--bottle", bottle, "--json", "--listen", "tcp/127.0.0.1:0"]
+    cmd += (["--single-gmm"] if single else []) + (["--tight"] if tight else [])
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, capture_output=True, text=True)
     wall = time.perf_counter() - t0
@@ -55,14 +61,43 @@ def expectation(r: dict[str, Any]) -> str:
             f"{dict(sorted(counts.items()))} -> {'holds' if held else 'does NOT hold'}")
 
 
-def train_default(out: Path) -> None:
+def train_default(out: Path, seed: int = 0) -> None:
     from services.app.align import simulate_aligned_dataset
     from services.sim.bottle.demonstration import TRAINING_SETUPS
     from services.trainer.bottle import TrainConfig, train_bottle
 
-    data = out.parent / "dataset"
-    simulate_aligned_dataset(data, TRAINING_SETUPS, 3, 0, jobs=2)
+    data = out.parent / f"dataset-{seed}"
+    simulate_aligned_dataset(data, TRAINING_SETUPS, 3, seed, jobs=2)
     train_bottle(data, out, TrainConfig())
+
+
+SEED_RUNS = (("b1", False), ("b4", False), ("b4", True), ("b5", False), ("b6", False))
+
+
+def across_seeds(seeds: list[int], root: Path) -> list[dict[str, Any]]:
+    """One model per dataset seed, the modular model on every bottle; prints the table."""
+    results = []
+    names = [b + (" tight" if t else " loose" if b == "b4" else "") for b, t in SEED_RUNS]
+    print(f"{'seed':>4}  " + "  ".join(f"{n:>12}" for n in names))
+    for seed in seeds:
+        model = root / f"model-{seed}"
+        train_default(model, seed)
+        row = []
+        for bottle, tight in SEED_RUNS:
+            r = {**run_one(model, bottle, False, tight=tight), "seed": seed, "tight": tight}
+            results.append(r)
+            if "error" in r:
+                cell = "FAILED"
+            else:
+                lead = Counter(r["dominant_modules"]).most_common(1)
+                cell = (f"{'open' if r['opened'] else 'OUTSIDE' if r['outside'] else 'shut'}"
+                        f" {r['cycles']}c" + (f" c{lead[0][0].removeprefix('cluster')}"
+                                              if lead else ""))
+            row.append(f"{cell:>12}")
+        print(f"{seed:4d}  " + "  ".join(row), flush=True)
+    print("(open/shut/OUTSIDE: cap off, not off, stopped outside what it learnt; Nc: cycles; "
+          "cK: the module dominant in most cycles)")
+    return results
 
 
 def main() -> None:
@@ -70,7 +105,15 @@ def main() -> None:
     ap.add_argument("--model", type=Path, default=None,
                     help="model folder (default: simulate seed 0 and train one)")
     ap.add_argument("--json", type=Path, default=None, metavar="OUT", help="write all results")
+    ap.add_argument("--seeds", default=None, metavar="S,S,...",
+                    help="train one model per dataset seed and run every bottle with each")
     args = ap.parse_args()
+    if args.seeds is not None:
+        with tempfile.TemporaryDirectory(prefix="pbdlab-run-bench-") as tmp:
+            runs = across_seeds([int(s) for s in args.seeds.split(",")], Path(tmp))
+        if args.json is not None:
+            args.json.write_text(json.dumps({"runs": runs}, indent=1))
+        return
     with tempfile.TemporaryDirectory(prefix="pbdlab-run-bench-") as tmp:
         model = args.model
         if model is None:
