@@ -19,4 +19,7 @@ call this layer and only turn its results into text, JSON or HTTP answers.
 - :mod:`services.app.demo` — the demo's steps.
 - :mod:`services.app.store` — load any model folder by its kind, cached.
 - :mod:`services.app.live` — watch the bus live in Rerun; the same view inside a command.
+- :mod:`services.app.replay` — play a recording back onto the bus; re-record it.
+- :mod:`services.app.regress` — record and check a golden run (its format and comparison in
+  :mod:`services.app.golden`, its metrics in :mod:`services.app.regress_pipeline`).
 """
