@@ -209,20 +209,25 @@ class TrainedMosaic:
 
 @pytest.fixture(scope="session")
 def trained_mosaic(tmp_path_factory: pytest.TempPathFactory) -> TrainedMosaic:
-    """The thesis' 21 demonstrations (7 setups × 3 trials, seed 0): recorded, aligned
-    (:func:`align_dataset`, as ``pbdlab align`` does), ``pbdlab train bottle``; once per test
-    session. The training (BIC over every candidate size, as the product does) is most of
-    it: Table 4.2 and the b1/b4/b6 runs pin its result. ``--no-cv`` leaves out the
-    cross-validation beside each scan, which is only reported: the models are the same
-    (``test_gmm``: the choice does not depend on it), in a third of the time."""
-    from services.app.align import align_dataset
+    """The thesis' 21 demonstrations (7 setups × 3 trials, seed 0), aligned and trained on by
+    ``pbdlab train bottle``; once per test session. The aligned files come from the
+    simulator's sampled arrays through the same aligner and writer as ``pbdlab align``
+    (:func:`simulate_aligned_dataset`: 2 s, against 30–60 s through the rig, Zenoh and the
+    recorder, which ``test_rig_recording``, ``test_replay`` and the golden run test;
+    alignment reads device stamps only, so the files are the same, and
+    ``test_a_short_dropout_at_a_cycle_edge…`` compares one with its recorded twin). ``raw``
+    holds that trial (b2c3_t1) recorded through the rig. The training (BIC over every
+    candidate size, as the product does) is most of it: Table 4.2 and the b1/b4/b6 runs pin
+    its result. ``--no-cv`` leaves out the cross-validation beside each scan, which is only
+    reported: the models are the same (``test_gmm``: the choice does not depend on it), in a
+    third of the time."""
+    from services.app.align import simulate_aligned_dataset
     from services.sim.bottle.demonstration import TRAINING_SETUPS
 
     root = tmp_path_factory.mktemp("mosaic")
     raw, aligned, model = root / "raw", root / "aligned", root / "model"
-    record_trials(raw, TRAINING_SETUPS, (1, 2, 3))
-    result = align_dataset(raw, aligned, jobs=1)
-    assert result.ok, [f.error for f in result.files if f.error]
+    record_trials(raw, ("b2c3",), (1,))
+    simulate_aligned_dataset(aligned, TRAINING_SETUPS, 3, 0)
     res = run_cli("train", "bottle", str(aligned), "--out", str(model), "--no-cv")
     assert res.returncode == 0, f"pbdlab train bottle: {res.stderr[-2000:]}"
     return TrainedMosaic(raw, aligned, model, res.stdout)
