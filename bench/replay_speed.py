@@ -28,7 +28,7 @@ from recorder.capture import Capture, CaptureConfig
 from recorder.mcap_scan import scan_mcap
 from services.app.replay import rerecord
 from services.replay import ReplayConfig, load, play, schedule
-from services.replay.player import declare_publisher
+from services.sensors.player import declare_publisher
 from services.sensors.rig import RigConfig, run_rig
 from services.transport import TransportConfig, free_loopback_endpoint, open_session
 

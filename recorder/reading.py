@@ -28,7 +28,7 @@ from recorder.mcap_scan import (
 )
 from schemas import ForceTorque, FrameTransform, SessionEvent, SkeletonFrame, TactileFrame
 
-__all__ = ["RecordingReadError", "read_recording"]
+__all__ = ["RecordingReadError", "read_recording", "scan_file"]
 
 log = logging.getLogger(__name__)
 
@@ -75,7 +75,7 @@ def read_recording(path: str | os.PathLike[str], *, rig: str | None = None) -> R
         The file is missing, is not MCAP, or holds no pbdlab channel to show.
     """
     path = Path(path)
-    scan = _scan(path)
+    scan = scan_file(path)
     streams = _streams(scan)
     metadata = {m.name: dict(m.metadata) for m in scan.metadata}
     rig = _choose_rig(path, streams, metadata, rig)
@@ -122,8 +122,9 @@ def read_recording(path: str | os.PathLike[str], *, rig: str | None = None) -> R
     )
 
 
-def _scan(path: Path) -> McapScan:
-    """Every record of the file; a torn tail is logged and left out."""
+def scan_file(path: Path) -> McapScan:
+    """Every record of the MCAP file ``path``, with one-line errors for a missing, non-MCAP
+    or unsupported file; a torn tail is logged and left out."""
     if not path.is_file():
         raise RecordingReadError(f"{path}: no such file")
     try:

@@ -92,12 +92,9 @@ class Outputs:
 
 
 def kind_of(path: Path) -> str:
-    from recorder.mcap_scan import McapScanError, scan_mcap
+    from recorder.reading import scan_file
 
-    try:
-        topics = {c.topic for c in scan_mcap(path.read_bytes()).channels.values()}
-    except McapScanError as exc:
-        raise GoldenError(f"{path}: not an MCAP recording ({exc})") from None
+    topics = {c.topic for c in scan_file(path).channels.values()}
     if any(t.endswith("/robot/state") for t in topics):
         return RUN
     if any(t.endswith("/ft/wrench") for t in topics):
@@ -112,10 +109,10 @@ def recording_metric(name: str, original: Path, copy: Path | None) -> Metric:
     """Per channel of ``original``: messages, and the first difference of ``copy`` (sequence
     number or payload, message by message; "" where they are the same). With ``copy`` None,
     what the golden stores: the original's counts and no difference."""
-    from recorder.mcap_scan import scan_mcap
+    from recorder.reading import scan_file
 
-    a = scan_mcap(original.read_bytes())
-    b = scan_mcap(copy.read_bytes()) if copy is not None else a
+    a = scan_file(original)
+    b = scan_file(copy) if copy is not None else a
     first_ns = min((int(m.log_time.min()) for m in a.messages.values() if len(m.log_time)),
                    default=0)
 

@@ -14,9 +14,8 @@ Stamps are the controller's clock (world time of the simulation, from the START 
 
 from __future__ import annotations
 
-import json
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -24,16 +23,9 @@ import numpy as np
 import zenoh
 
 import schemas
-from services.sensors.player import declare_publisher
+from services.sensors.player import declare_publisher, reply_json
 
 __all__ = ["RobotNode", "RunSession"]
-
-
-def _json_reply(payload: str) -> Callable[[zenoh.Query], None]:
-    def on_query(q: zenoh.Query) -> None:
-        q.reply(q.key_expr, payload, encoding=zenoh.Encoding.APPLICATION_JSON)
-
-    return on_query
 
 
 @dataclass(frozen=True)
@@ -79,7 +71,7 @@ class RobotNode:
         session_info = {"session_id": self.run.session_id, "robot_run": True}
         for device, info in (("robot", robot_info), ("ft", ft_info), ("session", session_info)):
             self._decl.append(self.session.declare_queryable(f"pbd/{rig}/@info/{device}",
-                                                             _json_reply(json.dumps(info))))
+                                                             reply_json(info)))
         self._decl.append(self.session.liveliness().declare_token(f"pbd/{rig}/@alive/robot"))
         self._event(schemas.SessionEvent.START)
         return self

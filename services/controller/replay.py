@@ -21,7 +21,8 @@ from google.protobuf.message import DecodeError, Message
 
 import schemas
 from learning.errors import PbdlabError
-from recorder.mcap_scan import McapScan, McapScanError, scan_mcap
+from recorder.mcap_scan import McapScan
+from recorder.reading import scan_file
 from services.controller.bottle import RunConfig, TurnStepper
 from services.trainer.bottle import BottleModel, load_bottle_model
 
@@ -99,12 +100,7 @@ def replay_run(recording: str | os.PathLike[str], model: str | os.PathLike[str] 
     """
     path = Path(recording)
     loaded = model if isinstance(model, BottleModel) else load_bottle_model(Path(model))
-    try:
-        scan = scan_mcap(path.read_bytes())
-    except McapScanError as exc:
-        raise RunReplayError(f"{path}: not an MCAP file ({exc})") from None
-    except OSError as exc:
-        raise RunReplayError(f"cannot read {path}: {exc.strerror or exc}") from None
+    scan = scan_file(path)
     rig = rig or _robot_rig(scan, path)
     names, ticks = _ticks(scan, path, rig)
     single = tuple(loaded.single.names_)

@@ -10,7 +10,6 @@ with the whole replay in its file, and no sample is left in flight when this ses
 
 from __future__ import annotations
 
-import json
 import threading
 import time
 from collections.abc import Callable
@@ -23,9 +22,9 @@ import schemas
 from recorder.capture import Filed
 from recorder.delivery import DeliveryError, await_filed, listening_recorders
 from services.replay.schedule import NOT_AN_EVENT, ReplayConfig, ReplayError, Schedule
-from services.sensors.player import wait_matching
+from services.sensors.player import declare_publisher, reply_json, wait_matching
 
-__all__ = ["PlayResult", "declare_publisher", "play"]
+__all__ = ["PlayResult", "play"]
 
 SLEEP_AHEAD_NS = 500_000  # sleep only when more than 0.5 ms ahead of the schedule
 LONG_SLEEP_NS = 200_000_000  # a longer wait is slept in slices, reporting between them
@@ -66,7 +65,7 @@ def play(session: zenoh.Session, sched: Schedule, cfg: ReplayConfig,
     end it early (a session that was started gets an interrupted STOP)."""
     t_begin = time.monotonic()
     pubs: dict[tuple[str, str], zenoh.Publisher] = {}
-    queryables = [session.declare_queryable(key, _reply_json(reply))
+    queryables = [session.declare_queryable(key, reply_json(reply))
                   for key, reply in sched.queryables.items()]
     try:
         for st in sched.streams:
@@ -90,22 +89,6 @@ def play(session: zenoh.Session, sched: Schedule, cfg: ReplayConfig,
             q.undeclare()
         for p in pubs.values():
             p.undeclare()
-
-
-def declare_publisher(session: zenoh.Session, key: str, encoding: str) -> zenoh.Publisher:
-    """As the devices declare theirs (services.sensors.player.declare_publisher)."""
-    return session.declare_publisher(key, encoding=encoding,
-                                     congestion_control=zenoh.CongestionControl.BLOCK,
-                                     reliability=zenoh.Reliability.RELIABLE)
-
-
-def _reply_json(reply: dict[str, object]) -> Callable[[zenoh.Query], None]:
-    text = json.dumps(reply)
-
-    def on_query(q: zenoh.Query) -> None:
-        q.reply(q.key_expr, text, encoding=zenoh.Encoding.APPLICATION_JSON)
-
-    return on_query
 
 
 def _wait_subscribers(pubs: dict[tuple[str, str], zenoh.Publisher], timeout_s: float

@@ -6,9 +6,10 @@ samples. ``speed`` is world seconds per wall second; 0 publishes as fast as the 
 
 from __future__ import annotations
 
+import json
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import zenoh
@@ -19,14 +20,27 @@ from services.sensors.messages import PreparedStream
 SLEEP_AHEAD_NS = 500_000  # sleep only when more than 0.5 ms ahead of the schedule
 
 
-def declare_publisher(session: zenoh.Session, key: str, cls: type) -> zenoh.Publisher:
-    """A sensor publisher: reliable, BLOCK, with the schema declared in the encoding."""
+def declare_publisher(session: zenoh.Session, key: str, cls: type | str) -> zenoh.Publisher:
+    """A sensor publisher: reliable, BLOCK, with the schema declared in the encoding (the
+    message class's, or an encoding as recorded, ``str``, for a replay)."""
     return session.declare_publisher(
         key,
-        encoding=schemas.encoding_for(cls),
+        encoding=cls if isinstance(cls, str) else schemas.encoding_for(cls),
         congestion_control=zenoh.CongestionControl.BLOCK,
         reliability=zenoh.Reliability.RELIABLE,
     )
+
+
+def reply_json(payload: Callable[[], object] | object) -> Callable[[zenoh.Query], None]:
+    """A queryable callback answering JSON: ``payload()`` at each query when it is callable
+    (a session's state), else ``payload`` serialised once."""
+    text = None if callable(payload) else json.dumps(payload)
+
+    def on_query(q: zenoh.Query) -> None:
+        body = json.dumps(payload()) if text is None and callable(payload) else text
+        q.reply(q.key_expr, body, encoding=zenoh.Encoding.APPLICATION_JSON)
+
+    return on_query
 
 
 def wait_matching(pubs: Sequence[zenoh.Publisher], timeout_s: float) -> bool:

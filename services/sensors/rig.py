@@ -9,7 +9,6 @@ it announces STOP with the number of samples published per key.
 from __future__ import annotations
 
 import functools
-import json
 import queue
 import threading
 import time
@@ -25,7 +24,7 @@ from learning.errors import PbdlabError
 from recorder.capture import Filed
 from recorder.delivery import DeliveryError, await_filed, listening_recorders
 from services.sensors.messages import STREAMS, PreparedStream, prepare
-from services.sensors.player import declare_publisher, play, wait_matching
+from services.sensors.player import declare_publisher, play, reply_json, wait_matching
 from services.sim import devices
 from services.sim.setups import Demonstration, check_setup, make_demonstration, setup_devices
 
@@ -87,13 +86,6 @@ def session_info(plan: SessionPlan) -> dict[str, object]:
     truth["devices"] = devices.ground_truth_devices(demo)
     truth["anchor_unix_ns"] = plan.anchor_unix_ns
     return {"session_id": plan.session_id, "sim_ground_truth": truth}
-
-
-def _reply_json(payload: Callable[[], dict[str, object]]) -> Callable[[zenoh.Query], None]:
-    def on_query(q: zenoh.Query) -> None:
-        q.reply(q.key_expr, json.dumps(payload()), encoding=zenoh.Encoding.APPLICATION_JSON)
-
-    return on_query
 
 
 @dataclass
@@ -192,9 +184,9 @@ def run_rig(session: zenoh.Session, cfg: RigConfig,
                                      _route_events({schemas.SessionEvent.DEVICE_DONE: done}))
     plan_box: list[SessionPlan] = []
     info_q = session.declare_queryable(f"pbd/{rig}/@info/session",
-                                       _reply_json(lambda: session_info(plan_box[0])))
+                                       reply_json(lambda: session_info(plan_box[0])))
     device_qs = [session.declare_queryable(f"pbd/{rig}/@info/{d}",
-                                           _reply_json(_static_info(d))) for d in cfg.devices]
+                                           reply_json(_static_info(d))) for d in cfg.devices]
     try:
         _wait_tokens(session, rig, cfg.external, cfg.device_timeout_s, say)
         if cfg.wait_subscribers_s > 0 and not wait_matching([announcer.pub],
@@ -377,7 +369,7 @@ class DeviceNode:
         key = f"pbd/{self.rig}"
         sub = self.session.declare_subscriber(f"{key}/session", on_event)
         info = self.session.declare_queryable(f"{key}/@info/{self.device}",
-                                              _reply_json(_static_info(self.device)))
+                                              reply_json(_static_info(self.device)))
         token = self.session.liveliness().declare_token(f"{key}/@alive/{self.device}")
         announcer = _Announcer(declare_publisher(self.session, f"{key}/session/{self.device}",
                                                  schemas.SessionEvent))
