@@ -382,7 +382,7 @@ def test_usual_payloads_take_the_vectorised_path(sim_file: Path) -> None:
     """Protobuf is needed only where proto3 left a zero out: here, each stream's seq 0."""
     from recorder import pbwire, reading
 
-    scan = reading._scan(sim_file)
+    scan = reading.scan_file(sim_file)
     u8 = np.frombuffer(scan.data, dtype=np.uint8)
     fast = {"ft/wrench": pbwire.wrench_fast, "mocap/cap": pbwire.poses_fast,
             "mocap/hand": pbwire.poses_fast, "tactile/glove": pbwire.tactile_fast,
