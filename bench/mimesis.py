@@ -5,7 +5,10 @@
 2. Train (``train_boxes``): the time to fit the four HMMs from the recordings, against the
    same fits with diagonal covariances in the same run (the target: under 10 s).
 3. Recognition of the 20 held-out demonstrations (target ≥ 95 %).
-4. Generation of one motion, median of 50 (target under 50 ms).
+4. Generation of one motion, median of 50 (target under 50 ms), and mixing one proto-symbol,
+   its means in the palms' positions (as the controller does) against in the joint angles.
+   Then the palm gap's change from the grasp to the end of each mixture's generated motion
+   (forward kinematics) for the two: the joint angles' average opens the palms as it lifts.
 5. Effects: Tables 5.1 and 5.3 (coefficients 1, 0.8, 0.5, 0.2, 0 between small/big and
    high/low, executed on the two-arm robot), the regressions (Figs. 5-6, 5-9), and four unseen
    sizes and heights lifted with the inferred coefficients (Tables 5.2, 5.4: the thesis lifted
@@ -29,10 +32,18 @@ from typing import Any
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from learning.arm_kinematics import grasp_estimate, palm_positions
 from learning.generation import generate
 from learning.hmm import LeftToRightHMM
-from learning.mixing import mix
-from services.app.boxes import infer, lift_box, measure_effects, recognize_file
+from learning.mixing import MixingCoordinates, mix
+from services.app.boxes import (
+    EFFECT_COEFFICIENTS,
+    infer,
+    lift_box,
+    measure_effects,
+    recognize_file,
+)
+from services.controller.boxes import GENERATE_SAMPLES, MIXING_COORDINATES
 from services.sim.boxes.demonstration import BOX_TASKS
 from services.trainer.boxes import (
     load_boxes_model,
@@ -73,6 +84,26 @@ def _fit_times(train_dir: Path, n_states: int) -> dict[str, float]:
     return out
 
 
+def _median_ms(call: Any, n: int = 50) -> float:
+    times = []
+    for i in range(n):
+        t1 = time.perf_counter()
+        call(i)
+        times.append(time.perf_counter() - t1)
+    return 1e3 * float(np.median(times))
+
+
+def _gap_opening_cm(hmms: list[LeftToRightHMM], c: float,
+                    coordinates: MixingCoordinates | None) -> float:
+    """How much the palms open from the grasp (``grasp_estimate``'s frame) to the end of the
+    generated motion of the mixture (c, 1 − c), cm, by forward kinematics."""
+    q = generate(mix(hmms, [c, 1.0 - c], coordinates=coordinates),
+                 n_samples=GENERATE_SAMPLES, random_state=0)
+    palms = palm_positions(q)
+    gap = palms[:, 0, 1] - palms[:, 1, 1]
+    return 100.0 * float(gap[-1] - gap[grasp_estimate(q)["frame"]])
+
+
 def _unseen(lo: float, hi: float) -> list[float]:
     """Four targets inside the measured range, as Tables 5.2/5.4 chose theirs."""
     return [float(v) for v in np.round(lo + (hi - lo) * np.array([0.15, 0.4, 0.6, 0.85]), 1)]
@@ -105,14 +136,19 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     res["recognition"] = {"accuracy": float(np.mean([h["ok"] for h in hits])),
                           "n": len(hits), "results": hits}
     _log(f"recognition {100 * res['recognition']['accuracy']:.0f} % of {len(hits)}")
-    hmm = mix([model.hmms["small"], model.hmms["big"]], [0.5, 0.5])
-    times = []
-    for i in range(50):
-        t1 = time.perf_counter()
-        generate(hmm, n_samples=100, random_state=i)
-        times.append(time.perf_counter() - t1)
-    res["generate_ms_median"] = 1e3 * float(np.median(times))
+    sizes = [model.hmms["small"], model.hmms["big"]]
+    hmm = mix(sizes, [0.5, 0.5], coordinates=MIXING_COORDINATES)
+    res["generate_ms_median"] = _median_ms(
+        lambda i: generate(hmm, n_samples=GENERATE_SAMPLES, random_state=i))
+    res["mix_ms_median"] = {
+        "palms": _median_ms(lambda i: mix(sizes, [0.5, 0.5], coordinates=MIXING_COORDINATES)),
+        "joints": _median_ms(lambda i: mix(sizes, [0.5, 0.5]))}
     _log(f"generate {res['generate_ms_median']:.1f} ms")
+    res["gap_opening_cm"] = {
+        f"{a}/{b}": {space: [_gap_opening_cm([model.hmms[a], model.hmms[b]], c, coords)
+                             for c in EFFECT_COEFFICIENTS]
+                     for space, coords in (("joints", None), ("palms", MIXING_COORDINATES))}
+        for a, b in (("small", "big"), ("high", "low"))}
     if not args.no_robot:
         res["effects"] = {}
         for kind, pair in (("size", ("small", "big")), ("height", ("high", "low"))):
@@ -154,8 +190,16 @@ def report(res: dict[str, Any]) -> str:
         f"{tr['negative_eigen_fraction']:.3f}",
         f"recognition of held-out demonstrations: {100 * res['recognition']['accuracy']:.0f} % "
         f"of {res['recognition']['n']} (target ≥ 95 %)",
-        f"generating one motion: {res['generate_ms_median']:.1f} ms median (target < 50 ms)",
+        f"generating one motion: {res['generate_ms_median']:.1f} ms median (target < 50 ms); "
+        f"mixing its proto-symbol {res['mix_ms_median']['palms']:.1f} ms in the palms' "
+        f"positions, {res['mix_ms_median']['joints']:.1f} ms in the joint angles",
+        "palm gap opening from the grasp to the end of the generated motion (cm), at "
+        + "/".join(f"{c:g}" for c in EFFECT_COEFFICIENTS) + ":",
     ]
+    for pair, by in res["gap_opening_cm"].items():
+        lines.append(f"  {pair}: mixed in the joint angles "
+                     + "/".join(f"{v:.1f}" for v in by["joints"])
+                     + "; in the palms' positions " + "/".join(f"{v:.1f}" for v in by["palms"]))
     for kind, e in res.get("effects", {}).items():
         a, b = e["pair"]
         lines.append(f"\nTable 5.{1 if kind == 'size' else 3} ({kind}, cm):")

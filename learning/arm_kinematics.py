@@ -1,4 +1,5 @@
-"""Forward kinematics of the two-arm box robot: palm faces, palm normals and the grasped box.
+"""Kinematics of the two-arm box robot: palm faces, palm normals, the grasped box, and the
+postures that put the palms at given points (the coordinates the boxes primitives are mixed in).
 
 The robot (``services/sim/urdf/two_arm_robot.urdf``) has two 4-DOF arms whose joints are
 :data:`learning.arm_angles.ANGLE_NAMES`, with the demonstrator's arm lengths and a palm pad
@@ -16,6 +17,8 @@ Examples
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from learning.arm_angles import ANGLE_NAMES, points_from_angles
@@ -32,11 +35,13 @@ __all__ = [
     "SHOULDER_HEIGHT_M",
     "UPPER_ARM_M",
     "ArmKinematicsError",
+    "PalmCoordinates",
     "check_angles",
     "grasp_estimate",
     "joint_limits_rad",
     "palm_normals",
     "palm_positions",
+    "postures_for_palms",
 ]
 
 # The robot's embodiment, m; must match urdf/two_arm_robot.urdf (a test checks the FK).
@@ -144,3 +149,128 @@ def grasp_estimate(angles: np.ndarray) -> dict[str, float]:
             "box_length_m": float(gap[k] + 2.0 * NOMINAL_PRESS_M),
             "box_centre_height_m": float(mid[2] + SHOULDER_HEIGHT_M),
             "box_x_m": float(mid[0])}
+
+
+# postures_for_palms: damping of the least-squares step (m), the largest step of one arm
+# (rad), the tolerances on the palms (m) and on the step along the null space (rad), the most
+# Gauss–Newton steps (from a joint-space mixture of two primitives 5–20 are taken), and how
+# far off a palm may stay (m).
+_DAMPING_M = 1e-3
+_MAX_STEP_RAD = 0.3
+_PALM_TOL_M = 1e-7
+_SWIVEL_TOL_RAD = 1e-6
+_MAX_STEPS = 50
+_REACH_TOL_M = 1e-4
+
+
+def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """u × v for (..., 3) arrays (np.cross costs more than the rest of a solver step)."""
+    return np.stack([u[..., 1] * v[..., 2] - u[..., 2] * v[..., 1],
+                     u[..., 2] * v[..., 0] - u[..., 0] * v[..., 2],
+                     u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]], axis=-1)
+
+
+def _left_palm_jacobian(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Inner palm face centre (n, 3) of a left arm in B, m, and its Jacobian (n, 3, 4), m/rad,
+    from (yaw, pitch, roll, elbow) (n, 4), rad: each column is the joint's axis crossed with
+    the lever from the joint to the palm (the shoulder for yaw and pitch, the elbow for roll and
+    elbow). The frames are :func:`_forearm_rotations`' written out column by column."""
+    ca, sa, cb, sb, cc, sc, ce, se = (f(q[:, i]) for i in range(4) for f in (np.cos, np.sin))
+    zero = np.zeros_like(ca)
+    upper = np.stack([ca * cb, sa * cb, -sb], axis=-1)       # Rz(a)·Ry(b): x (the upper arm)
+    yawed_y = np.stack([-sa, ca, zero], axis=-1)            # its y (the pitch axis)
+    pitched_z = np.stack([ca * sb, sa * sb, cb], axis=-1)
+    roll_y = cc[:, None] * yawed_y + sc[:, None] * pitched_z  # after the roll about x
+    roll_z = cc[:, None] * pitched_z - sc[:, None] * yawed_y
+    fore_x = ce[:, None] * upper + se[:, None] * roll_z      # after the elbow, Ry(−e)
+    fore_z = ce[:, None] * roll_z - se[:, None] * upper
+    face = np.array([FOREARM_M, 0.0, 0.0]) + np.array(PALM_FACE_M)
+    shoulder = np.array([0.0, SHOULDER_HALF_WIDTH_M, 0.0])
+    elbow = shoulder + UPPER_ARM_M * upper
+    palm = elbow + face[0] * fore_x + face[1] * roll_y + face[2] * fore_z
+    z = np.broadcast_to([0.0, 0.0, 1.0], palm.shape)
+    jac = np.stack([_cross(z, palm - shoulder), _cross(yawed_y, palm - shoulder),
+                    _cross(upper, palm - elbow), _cross(-roll_y, palm - elbow)], axis=-1)
+    return palm, jac
+
+
+def _palms_and_jacobians(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Palm face centres (n, 2, 3) in B, m, and each arm's Jacobian (n, 2, 3, 4), m/rad, of
+    angles (n, 8); the right arm is a mirrored left arm."""
+    n = len(q)
+    palm, jac = _left_palm_jacobian(np.concatenate([q[:, :4], q[:, 4:]]))
+    palm = np.stack([palm[:n], palm[n:] * _MIRROR], axis=1)
+    return palm, np.stack([jac[:n], jac[n:] * _MIRROR[:, None]], axis=1)
+
+
+def _null_directions(jac: np.ndarray) -> np.ndarray:
+    """Unit vectors (..., 4) spanning the null space of Jacobians (..., 3, 4) of rank 3: the
+    signed 3 × 3 minors (a four-dimensional cross product); zero where the rank is lower."""
+    j = [jac[..., k] for k in range(4)]
+
+    def det(u: np.ndarray, v: np.ndarray, w: np.ndarray) -> np.ndarray:
+        return np.sum(u * _cross(v, w), axis=-1)
+
+    minors = np.stack([det(j[1], j[2], j[3]), -det(j[0], j[2], j[3]), det(j[0], j[1], j[3]),
+                       -det(j[0], j[1], j[2])], axis=-1)
+    norm = np.linalg.norm(minors, axis=-1, keepdims=True)
+    out: np.ndarray = minors / np.where(norm > 1e-12, norm, np.inf)
+    return out
+
+
+def postures_for_palms(palms_m: np.ndarray, near_rad: np.ndarray) -> np.ndarray:
+    """Arm angles (n, 8), rad, that put the inner palm faces at ``palms_m`` (n, 2, 3) in B, m.
+
+    Each arm has one joint more than its palm has coordinates (the elbow may swivel about the
+    shoulder–palm line), so of the postures that reach the palms this is the one nearest
+    ``near_rad`` (n, 8), rad, in joint angles: Gauss–Newton steps from ``near_rad``, each the
+    damped least-squares step to the palms plus the step towards ``near_rad`` along the
+    direction that moves them not at all (the Jacobian's null space). Angles already on the
+    palms come back unchanged; an ArmKinematicsError names a palm out of the arm's reach.
+    """
+    target = np.asarray(palms_m, dtype=float)
+    q0 = check_angles(near_rad)
+    if target.shape != (len(q0), 2, 3) or not np.all(np.isfinite(target)):
+        raise ArmKinematicsError(f"expected finite palm positions ({len(q0)}, 2, 3), m, found "
+                                 f"shape {target.shape}")
+    q = q0.copy()
+    for _ in range(_MAX_STEPS):
+        palms, jac = _palms_and_jacobians(q)
+        err = target - palms
+        null = _null_directions(jac)
+        swivel = np.sum(null * (q0 - q).reshape(-1, 2, 4), axis=-1, keepdims=True)
+        if np.max(np.abs(err)) < _PALM_TOL_M and np.max(np.abs(swivel)) < _SWIVEL_TOL_RAD:
+            break
+        jt = np.swapaxes(jac, -1, -2)
+        reach = (jt @ np.linalg.solve(jac @ jt + _DAMPING_M**2 * np.eye(3),
+                                      err[..., None]))[..., 0]            # (n, 2, 4)
+        step = reach + swivel * null
+        size = np.linalg.norm(step, axis=-1, keepdims=True)
+        step *= np.minimum(1.0, _MAX_STEP_RAD / np.where(size > 0, size, 1.0))
+        q = q + step.reshape(-1, 8)
+    else:
+        err = target - _palms_and_jacobians(q)[0]
+    miss = np.linalg.norm(err, axis=-1)
+    if miss.max() > _REACH_TOL_M:
+        k, arm = np.unravel_index(int(np.argmax(miss)), miss.shape)
+        raise ArmKinematicsError(f"frame {k}: the {('left', 'right')[arm]} palm's target "
+                                 f"{np.round(target[k, arm], 3).tolist()} m is out of the "
+                                 f"arm's reach (missed by {100 * miss.max():.1f} cm)")
+    return q
+
+
+@dataclass(frozen=True)
+class PalmCoordinates:
+    """The robot's arm angles seen as its two palm positions: the coordinates in which
+    :func:`learning.mixing.mix` mixes the boxes primitives' state means (Eq. 5.10 on the palms).
+
+    ``forward`` maps angles (N, 8), rad, to palm face centres (N, 6), m (left x, y, z, right
+    x, y, z in B); ``inverse`` maps such points back to the angles nearest ``near`` (N, 8)
+    (:func:`postures_for_palms`).
+    """
+
+    def forward(self, means: np.ndarray) -> np.ndarray:
+        return palm_positions(means).reshape(-1, 6)
+
+    def inverse(self, points: np.ndarray, near: np.ndarray) -> np.ndarray:
+        return postures_for_palms(np.asarray(points, dtype=float).reshape(-1, 2, 3), near)

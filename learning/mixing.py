@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Sequence
+from typing import Protocol
 
 import numpy as np
 
+from learning.errors import ParameterError
 from learning.hmm import (
     SUM_TOL,
     LeftToRightHMM,
@@ -16,11 +18,25 @@ from learning.hmm import (
     check_same_shape,
 )
 
-__all__ = ["MimesisExtrapolationWarning", "mix"]
+__all__ = ["MimesisExtrapolationWarning", "MixingCoordinates", "mix"]
 
 
 class MimesisExtrapolationWarning(MimesisWarning):
     """A mix with negative coefficients: outside the demonstrations, feasibility unknown."""
+
+
+class MixingCoordinates(Protocol):
+    """Coordinates other than the HMMs' outputs in which Eq. 5.10 mixes the states' means,
+    e.g. the palm positions of a motion of arm angles
+    (:class:`learning.arm_kinematics.PalmCoordinates`)."""
+
+    def forward(self, means: np.ndarray) -> np.ndarray:
+        """Means (N, D) in the HMMs' output space → points (N, K) in these coordinates."""
+        ...
+
+    def inverse(self, points: np.ndarray, near: np.ndarray) -> np.ndarray:
+        """Points (N, K) → means (N, D): where several fit, the ones nearest ``near``."""
+        ...
 
 
 def mix(
@@ -28,6 +44,7 @@ def mix(
     coefficients: Sequence[float],
     *,
     allow_extrapolation: bool = False,
+    coordinates: MixingCoordinates | None = None,
 ) -> LeftToRightHMM:
     """A new proto-symbol from m HMMs with mixing coefficients c_j (Eqs. 5.5–5.11).
 
@@ -40,6 +57,12 @@ def mix(
     ``coefficients`` (m,) must sum to 1 (±1e-6) and be ≥ 0 unless ``allow_extrapolation``,
     in which case a :class:`MimesisExtrapolationWarning` says feasibility (e.g. joint limits)
     is no longer guaranteed by the demonstrations (§5.2.3).
+
+    With ``coordinates``, Eq. 5.10 is taken there: μ̂_i = inverse(Σ c_j forward(μ_i^(j))),
+    nearest Σ c_j μ_i^(j). For arm angles mixed in palm positions, two primitives that hold
+    the palms 25 cm apart give a mixture that holds them 25 cm apart, which the angles'
+    average does not (the FK is not linear). A single non-zero coefficient returns that
+    HMM's means unchanged; the covariances stay Eq. 5.11 in the output space.
     """
     hmms = list(hmms)
     c = np.asarray(coefficients, dtype=float).reshape(-1)
@@ -70,6 +93,8 @@ def mix(
     a_ii = (s_hat[:-1] - 1.0) / s_hat[:-1]                          # Eq. 5.7
     transmat = banded_transitions(np.append(a_ii, 1.0))
     means = np.einsum("j,jnd->nd", c, np.stack([h.means_ for h in hmms]))       # Eq. 5.10
+    if coordinates is not None and np.count_nonzero(c) > 1:
+        means = _mix_in(coordinates, hmms, c, means)
     covars = np.einsum("j,jnde->nde", c**2, np.stack([h.covars_ for h in hmms]))  # Eq. 5.11
     try:
         np.linalg.cholesky(covars)
@@ -78,3 +103,23 @@ def mix(
                            "coefficients") from exc
     return LeftToRightHMM.from_parameters(means, covars, transmat,
                                           last_state_frames=float(s_hat[-1]))
+
+
+def _mix_in(coordinates: MixingCoordinates, hmms: Sequence[LeftToRightHMM], c: np.ndarray,
+            near: np.ndarray) -> np.ndarray:
+    """Eq. 5.10 in ``coordinates``: the means (N, D) whose points are Σ c_j of the HMMs'."""
+    points = [np.asarray(coordinates.forward(h.means_), dtype=float) for h in hmms]
+    if len({p.shape for p in points}) > 1 or points[0].ndim != 2 \
+            or len(points[0]) != len(near):
+        raise MimesisError(f"coordinates.forward: expected one (N, K) array per HMM with N = "
+                           f"{len(near)}, found shapes {sorted({p.shape for p in points})}")
+    try:
+        means = np.asarray(coordinates.inverse(np.einsum("j,jnk->nk", c, np.stack(points)),
+                                               near), dtype=float)
+    except ParameterError as exc:
+        raise MimesisError(f"no means reach these coefficients' mixture (rows are states): "
+                           f"{exc}") from None
+    if means.shape != near.shape or not np.isfinite(means).all():
+        raise MimesisError(f"coordinates.inverse: expected finite means {near.shape}, found "
+                           f"shape {means.shape}")
+    return means

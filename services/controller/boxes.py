@@ -1,5 +1,10 @@
 """The boxes controller (thesis §5.3): a mixture of proto-symbols → a generated motion →
-the two-arm robot in pybullet, against a box of a given size or height."""
+the two-arm robot in pybullet, against a box of a given size or height.
+
+The primitives' state means are mixed in the robot's palm positions (Eq. 5.10 on the palms,
+:class:`learning.arm_kinematics.PalmCoordinates`), not in its joint angles: the average of two
+arm postures does not hold the palms where the average of their palms is, and in the mixtures of
+the low and high primitives it opened them by 4–5 cm during the lift and let the box go."""
 
 from __future__ import annotations
 
@@ -10,15 +15,18 @@ from typing import Any
 
 import numpy as np
 
+from learning.arm_kinematics import PalmCoordinates
 from learning.generation import generate
 from learning.hmm import LeftToRightHMM
 from learning.mixing import MimesisExtrapolationWarning, mix
 from services.trainer.boxes import BoxesModel
 
-__all__ = ["GENERATE_SAMPLES", "Generated", "box_world_for", "execute_motion", "generate_motion",
-           "lift_with", "mixed_hmm"]
+__all__ = ["GENERATE_SAMPLES", "MIXING_COORDINATES", "Generated", "box_world_for",
+           "execute_motion", "generate_motion", "lift_with", "mixed_hmm"]
 
 GENERATE_SAMPLES = 100  # sampled state paths averaged into one motion (Eq. 5.12)
+#: Where the state means of a mixture are mixed: the two palms' positions.
+MIXING_COORDINATES = PalmCoordinates()
 
 
 @dataclass(frozen=True)
@@ -33,12 +41,13 @@ class Generated:
 
 def mixed_hmm(model: BoxesModel, coefficients: dict[str, float], *,
               allow_extrapolation: bool = False) -> tuple[LeftToRightHMM, bool]:
-    """The interpolated (or extrapolated) HMM of a mixture, Eqs. 5.5–5.11."""
+    """The interpolated (or extrapolated) HMM of a mixture, Eqs. 5.5–5.11, its means mixed in
+    the palms' positions (``MIXING_COORDINATES``)."""
     names = [n for n, c in coefficients.items() if c != 0.0] or list(coefficients)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", MimesisExtrapolationWarning)
         hmm = mix([model.hmms[n] for n in names], [coefficients[n] for n in names],
-                  allow_extrapolation=allow_extrapolation)
+                  allow_extrapolation=allow_extrapolation, coordinates=MIXING_COORDINATES)
     extrapolated = any(issubclass(w.category, MimesisExtrapolationWarning) for w in caught)
     return hmm, extrapolated
 

@@ -93,7 +93,8 @@ def wants_csv(accept: str | None) -> bool:
 @router.post("/generate", response_model=MotionAnswer,
              summary="generate a motion from a mixture of proto-symbols (Eqs. 5.5–5.12)",
              description="The primitives' HMMs are interpolated with the mixing coefficients "
-                         "(durations Eqs. 5.6–5.8, means 5.10, covariances 5.11), 100 state "
+                         "(durations Eqs. 5.6–5.8, means Eq. 5.10 in the palms' positions, "
+                         "covariances 5.11), 100 state "
                          "paths are sampled and averaged after time normalisation (Eq. "
                          "5.12). The motion is the 8 arm angles, rad, one row per frame at "
                          "the model's rate (30 Hz). With `Accept: text/csv` the answer is the "
