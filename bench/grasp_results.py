@@ -2,23 +2,27 @@
 
 Familiar objects (§3.3, Table 3.1): for the cylinder, cuboid, duck, teddy and mug of
 :data:`services.sim.grasp_catalogue.FAMILIAR`, generate ``--n`` lattice candidates
-(:func:`services.sim.grasp_data.generate`), fit a :class:`learning.grasp.GraspModel` with K
-by BIC (as ``pbdlab train grasp``), then plan ``--queries`` random starting poses (3–50 cm
-from the surface, random orientation) and execute them in the grasp world with a lift test
-(:func:`services.sim.grasp_exec.bench_plans`). The thesis' Barrett rows are printed beside
+(:func:`services.sim.grasp.data.generate`; 6,000 by default, as ``pbdlab sim grasps``), fit
+the grasp model as ``pbdlab train grasp`` does with its defaults (K and σ chosen by planning
+success, :mod:`services.trainer.grasp`; ``--select bic`` for the thesis' BIC rule), then plan
+``--queries`` random starting poses (3–50 cm from the surface, random orientation) and execute
+them in the grasp world with a lift test (:func:`services.sim.grasp.execute.bench_plans`).
+The thesis' Barrett rows are printed beside
 (ashtray, shoe, joystick, plane: force closure 85–100 %); its objects were GraspIt!'s, ours
 are pybullet_data's, so only the scale of the figures compares.
 
 Novel objects (§3.5, Table 3.2): a primitive model is trained the same way for each shape
 primitive of Table 3.3 a compound needs (sphere1, cylinder1, box1..box5, in their own
-frames), the :class:`learning.superquadric.CompoundGraspModel` is built from the shipped
-JSON (novel object, spray flask, bedside table) and benched on the compound body; beside it a
+frames), the combined model is built from the shipped JSON (novel object, spray flask,
+bedside table) as ``pbdlab bench grasp --object`` builds it (with the hand trim;
+``--no-hand-trim`` for Eq. 3.32's palm test alone) and benched on the compound body; beside it a
 model trained directly on grasps generated on the compound itself (the thesis did this for
 the novel object only: 98.1 %). Last, feasible grasps per second of generation against the
 thesis' "roughly one per five seconds" (GraspIt!).
 
-    python -m bench.grasp_results [--n 3000] [--queries 500] [--jobs 2] [--seed 0]
-                                  [--json OUT]
+    python -m bench.grasp_results [--n 6000] [--queries 500] [--jobs 2] [--seed 0]
+                                  [--select planning|bic] [--components K] [--sigma S]
+                                  [--no-hand-trim] [--only NAME,...] [--json OUT]
 """
 
 from __future__ import annotations
@@ -30,13 +34,17 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from learning.compound_grasp import CompoundGraspModel
 from learning.grasp import GraspModel
 from learning.superquadric import parse_compound
+from services.app.grasp import GenerateGraspsRequest, combine
 from services.sim.grasp.catalogue import FAMILIAR, PRIMITIVES, compound_path
 from services.sim.grasp.data import GraspDataset, generate
 from services.sim.grasp.execute import bench_plans
 from services.sim.grasp.world import ObjectSpec, compound_spec
+from services.trainer.grasp import fit_grasp
 
 FAMILIAR_OBJECTS = ("cylinder", "cuboid", "duck", "teddy", "mug")
 NOVEL_OBJECTS = ("novel_object", "spray_flask", "bedside_table")
@@ -55,10 +63,11 @@ def _log(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
-def _fit(ds: GraspDataset, seed: int, components: int | None, sigma: float) -> GraspModel:
-    X = ds.features()
-    k = None if components is None else min(components, ds.n_kept // 10)
-    return GraspModel(k, sigma=sigma, random_state=seed).fit(X)
+def _fit(ds: GraspDataset, args: argparse.Namespace) -> tuple[GraspModel, dict[str, Any]]:
+    k = None if args.components is None else min(args.components, ds.n_kept // 10)
+    fitted = fit_grasp(ds, [], seed=args.seed, n_components=k, sigma=args.sigma,
+                       select=args.select, jobs=args.jobs)
+    return GraspModel.from_arrays(fitted.arrays), fitted.report.get("selection", {})
 
 
 MIN_KEPT = 20  # fewer force-closure grasps than this: no model (as pbdlab train grasp)
@@ -75,46 +84,49 @@ def _train(spec: ObjectSpec, label: str, args: argparse.Namespace
     if ds.n_kept < MIN_KEPT:
         _log(f"  {label}: kept {ds.n_kept}/{n}, too few for a model; skipped")
         return ds, None, gen
-    model = _fit(ds, seed, args.components, args.sigmas[0])
+    model, gen["selection"] = _fit(ds, args)
     gen["fit_s"] = time.perf_counter() - t0 - ds.elapsed_s
-    _log(f"  {label}: kept {ds.n_kept}/{n} in {ds.elapsed_s:.1f} s, K={model.n_components_}")
+    _log(f"  {label}: kept {ds.n_kept}/{n} in {ds.elapsed_s:.1f} s, K={model.n_components_}, "
+         f"σ={model.sigma:g} (chosen in {gen['fit_s']:.0f} s)")
     return ds, model, gen
 
 
 def _bench(spec: ObjectSpec, planner: Any, label: str, args: argparse.Namespace,
-           ds: GraspDataset | None) -> list[dict[str, Any]]:
-    """One row per cut-off of ``args.sigmas``, each on the same starting poses."""
-    rows = []
-    for sigma in args.sigmas:
-        planner.sigma = sigma
-        row = bench_plans(spec, planner, args.queries, seed=args.seed + 1, jobs=args.jobs,
-                          lift=True, training_size=None if ds is None else ds.n_kept,
-                          training_epsilon_mean=None if ds is None else float(ds.epsilon.mean()))
-        row["label"] = label if len(args.sigmas) == 1 else f"{label} {sigma:g}σ"
-        row["sigma"], row["base"] = sigma, label
-        _log(f"  {row['label']}: force closure {row['force_closure_rate']:.1%}, "
-             f"lift {row['lift_rate']:.1%}, executed in {row['execute_s']:.1f} s")
-        rows.append(row)
-    return rows
+           ds: GraspDataset | None) -> dict[str, Any]:
+    row = bench_plans(spec, planner, args.queries, seed=args.seed + 1, jobs=args.jobs,
+                      lift=True, training_size=None if ds is None else ds.n_kept,
+                      training_epsilon_mean=None if ds is None else float(ds.epsilon.mean()))
+    row["label"] = row["base"] = label
+    row["sigma"] = float(np.mean(getattr(planner, "sigma_", planner.sigma)))
+    _log(f"  {label}: force closure {row['force_closure_rate']:.1%}, "
+         f"lift {row['lift_rate']:.1%}, executed in {row['execute_s']:.1f} s")
+    return row
+
+
+def _wanted(name: str, args: argparse.Namespace) -> bool:
+    only = [v.strip() for v in args.only.split(",") if v.strip()]
+    return not only or name in only
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     out: dict[str, Any] = {"n": args.n, "queries": args.queries, "seed": args.seed,
-                           "components": args.components, "sigmas": args.sigmas,
+                           "components": args.components, "sigma": args.sigma,
+                           "select": args.select, "hand_trim": not args.no_hand_trim,
                            "jobs": args.jobs, "familiar": [], "novel": [], "generation": [],
                            "skipped": []}
     _log("familiar objects")
-    for name in FAMILIAR_OBJECTS:
+    for name in [o for o in FAMILIAR_OBJECTS if _wanted(o, args)]:
         spec = FAMILIAR[name]
         ds, model, gen = _train(spec, name, args)
         out["generation"].append(gen)
         if model is None:
             out["skipped"].append(f"{name}: {ds.n_kept} force-closure grasps of {args.n}")
             continue
-        out["familiar"] += _bench(spec, model, name, args, ds)
+        out["familiar"].append(_bench(spec, model, name, args, ds))
     _log("primitives")
     needed: list[str] = []
-    docs = {c: json.loads(compound_path(c).read_text()) for c in NOVEL_OBJECTS}
+    docs = {c: json.loads(compound_path(c).read_text()) for c in NOVEL_OBJECTS
+            if _wanted(c, args)}
     for doc in docs.values():
         for prim in doc["primitives"]:
             if prim["name"] not in needed:
@@ -134,17 +146,25 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         if missing:
             out["skipped"].append(f"{cname} (combined): no model for {', '.join(missing)}")
         else:
-            combined = CompoundGraspModel(sigma=args.sigmas[0]).fit(prims, models)
-            for row in _bench(spec, combined, cname, args, None):
-                row["training_size"] = sum(prim_data[p.name] for p in prims)
-                out["novel"].append(row)
+            if args.no_hand_trim:
+                combined = CompoundGraspModel(sigma=args.sigma).fit(prims, models)
+            else:
+                combined = combine(doc, models)
+                if args.sigma is not None:
+                    combined.sigma_[:] = args.sigma
+            row = _bench(spec, combined, cname, args, None)
+            row["training_size"] = sum(prim_data[name] for name in {q.name for q in prims})
+            row["components_kept"] = int(combined.kept_.sum())
+            out["novel"].append(row)
         label = f"{cname} (direct)"
+        if cname != "novel_object":  # the thesis trained the novel object's direct model only
+            continue
         ds, direct, gen = _train(spec, label, args)
         out["generation"].append(gen)
         if direct is None:
             out["skipped"].append(f"{label}: {ds.n_kept} force-closure grasps of {args.n}")
         else:
-            out["novel"] += _bench(spec, direct, label, args, ds)
+            out["novel"].append(_bench(spec, direct, label, args, ds))
     return out
 
 
@@ -158,11 +178,11 @@ def _num(v: float | None, fmt: str) -> str:
 
 def report(res: dict[str, Any]) -> str:
     """The results as text tables in the layout of Tables 3.1 and 3.2."""
-    k = "BIC" if res.get("components") is None else res["components"]
+    k = res["select"] if res.get("components") is None else res["components"]
+    sig = res["select"] if res.get("sigma") is None else f"{res['sigma']:g} σ"
     lines = [f"Table 3.1 layout: familiar objects, three-finger hand in pybullet "
-             f"(--n {res['n']}, --queries {res['queries']}, K {k}, cut-off "
-             f"{', '.join(f'{v:g}' for v in res['sigmas'])} σ); thesis Barrett columns "
-             f"right"]
+             f"(--n {res['n']}, --queries {res['queries']}, K {k}, cut-off {sig}); thesis "
+             f"Barrett columns right"]
     fam = res["familiar"]
     cols = [r["label"] for r in fam] + [f"thesis {t[0]}" for t in THESIS_BARRETT]
     lines.append(f"{'':30s}" + "".join(f"{c:>16s}" for c in cols))
@@ -176,6 +196,7 @@ def report(res: dict[str, Any]) -> str:
          [f"{t[2]:.4f}" for t in THESIS_BARRETT])
     line("Number of Gaussians", [str(r["components"]) for r in fam],
          [str(t[3]) for t in THESIS_BARRETT])
+    line("Cut-off (σ)", [f"{r['sigma']:g}" for r in fam], ["1"] * len(THESIS_BARRETT))
     line("Force-closure grasp found", [_pct(r["force_closure_rate"]) for r in fam],
          [_pct(t[4]) for t in THESIS_BARRETT])
     line("Lifted (lift test)", [_pct(r["lift_rate"]) for r in fam], ["—"] * len(THESIS_BARRETT))
@@ -198,9 +219,8 @@ def report(res: dict[str, Any]) -> str:
         base = r.get("base", r["label"])
         kind = "direct GMM" if base.endswith("(direct)") else "combined GMM"
         th = THESIS_NOVEL.get(base)
-        sig = "" if len(res["sigmas"]) == 1 else f" {r['sigma']:g}σ"
         lines.append(
-            f"{kind + ', ' + base.replace(' (direct)', '') + sig:34s}{r['components']:>5d}"
+            f"{kind + ', ' + base.replace(' (direct)', ''):34s}{r['components']:>5d}"
             f"{r['training_size']:>7d}{_pct(r['force_closure_rate']):>10s}"
             f"{_pct(th[0]) if th else '—':>8s}{_pct(r['lift_rate']):>8s}"
             f"{_pct(r['collision_rate']):>8s}{_pct(r['feasible_rate']):>9s}"
@@ -223,20 +243,25 @@ def report(res: dict[str, Any]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--n", type=int, default=3000, help="lattice candidates per object")
+    ap.add_argument("--n", type=int, default=GenerateGraspsRequest.n,
+                    help="lattice candidates per object (default: pbdlab sim grasps')")
     ap.add_argument("--queries", type=int, default=500, help="starting poses per object")
     ap.add_argument("--jobs", type=int, default=2, help="worker processes")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--components", type=int, default=None,
-                    help="Gaussians per model, at most one per 10 grasps (default: BIC)")
-    ap.add_argument("--sigma", default="1",
-                    help="membership cut-offs in standard deviations, comma-separated, each "
-                         "benched on the same poses (default 1, the thesis')")
+                    help="Gaussians per model, at most one per 10 grasps (default: chosen)")
+    ap.add_argument("--sigma", type=float, default=None,
+                    help="membership cut-off in standard deviations (default: chosen)")
+    ap.add_argument("--select", choices=("planning", "bic"), default="planning",
+                    help="how K and σ are chosen when not given (as pbdlab train grasp)")
+    ap.add_argument("--no-hand-trim", action="store_true",
+                    help="combined models with Eq. 3.32's palm test alone")
+    ap.add_argument("--only", default="",
+                    help="comma-separated objects to run (familiar or compound names)")
     ap.add_argument("--json", type=Path, default=None, help="write the results here")
     args = ap.parse_args(argv)
-    args.sigmas = [float(v) for v in str(args.sigma).split(",")]
-    if not all(v > 0 for v in args.sigmas):
-        ap.error(f"--sigma: every cut-off must be > 0, got {args.sigma}")
+    if args.sigma is not None and not args.sigma > 0:
+        ap.error(f"--sigma: the cut-off must be > 0, got {args.sigma}")
     t0 = time.perf_counter()
     res = run(args)
     res["elapsed_s"] = time.perf_counter() - t0

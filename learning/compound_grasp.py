@@ -93,8 +93,9 @@ class CompoundGraspModel(Estimator):
 
     Parameters
     ----------
-    sigma : float
+    sigma : float or None
         Membership threshold and projection boundary, standard deviations (as GraspModel).
+        None: each component keeps the cut-off of its primitive's model.
     feasibility_threshold : float
         A component's projection is feasible when l_k (Eq. 3.32) exceeds this. The thesis
         says "l_k < 1 means inside or on the surface"; a sigmoid is never exactly 1, so we
@@ -103,12 +104,17 @@ class CompoundGraspModel(Estimator):
         Object-sigmoid gain, 100 in Eq. 3.27.
     hand_points_m : ndarray (m, 3), optional
         Points of the open hand in its palm frame, m. Eq. 3.32 tests the palm position h
-        alone, so a hand placed on one primitive may reach into a neighbour; with these points
-        the ``hand_candidates`` nearest feasible projections are also tested at every point
-        (Π_{j≠i} s_j above the threshold at each) and the nearest that passes wins. None:
-        the thesis' test only.
+        alone, so a hand placed on one primitive may reach into a neighbour (the thesis'
+        §3.6: "most of the non-successful grasps are caused by the collisions between the
+        fingers and the non-grasping part", to be solved "by further trimming the grasp
+        distribution according to the finger trajectories"). With these points, a component
+        whose mean grasp puts any of them inside another primitive (Π_{j≠i} s_j at or below
+        the threshold) is trimmed at fit time, which costs planning nothing; and with
+        ``hand_candidates`` > 0 the nearest feasible projections of each query are also
+        tested at every point and the nearest that passes wins. None: the thesis' test only.
     hand_candidates : int
-        How many of the nearest feasible projections are tested at the hand's points.
+        How many of the nearest feasible projections are tested at the hand's points per
+        query (0: none; the component trim alone).
 
     Attributes
     ----------
@@ -121,16 +127,16 @@ class CompoundGraspModel(Estimator):
     """
 
     _parameter_constraints: ClassVar[dict[str, list[Constraint]]] = {
-        "sigma": [Interval(Real, 0, None, closed="neither")],
+        "sigma": [Interval(Real, 0, None, closed="neither"), None],
         "feasibility_threshold": [Interval(Real, 0, 1, closed="neither")],
         "gain": [Interval(Real, 0, None, closed="neither")],
-        "hand_candidates": [Interval(Integral, 1, None)],
+        "hand_candidates": [Interval(Integral, 0, None)],
     }
     _fitted_attribute: ClassVar[str] = "gmms_"
 
-    def __init__(self, *, sigma: float = 1.0, feasibility_threshold: float = 0.5,
+    def __init__(self, *, sigma: float | None = None, feasibility_threshold: float = 0.5,
                  gain: float = SIGMOID_GAIN, hand_points_m: Any = None,
-                 hand_candidates: int = 8) -> None:
+                 hand_candidates: int = 0) -> None:
         self.sigma = sigma
         self.feasibility_threshold = feasibility_threshold
         self.gain = gain
@@ -151,7 +157,7 @@ class CompoundGraspModel(Estimator):
                 raise ParameterError(f"hand_points_m: expected finite (m, 3) points, found shape "
                                      f"{pts.shape}")
             self._hand = pts
-        gmms, owner, n_theta = [], [], set()
+        gmms, owner, n_theta, sig = [], [], set(), []
         for i, prim in enumerate(primitives):
             if prim.name not in models:
                 raise ParameterError(f"primitives[{i}].name: no model named {prim.name!r}; have "
@@ -163,6 +169,8 @@ class CompoundGraspModel(Estimator):
                 raise NotFittedError(f"models[{prim.name!r}]: {exc}") from None
             gmms.append(_place_gmm(model.gmm_, prim.rotation, prim.position))
             owner.append(np.full(model.n_components_, i))
+            sig.append(np.full(model.n_components_,
+                               model.sigma if self.sigma is None else self.sigma))
             n_theta.add(model.n_theta_)
         if len(n_theta) != 1:
             raise ParameterError(f"models: all must have the same number of finger joints, found "
@@ -176,7 +184,25 @@ class CompoundGraspModel(Estimator):
         self._rot = [p.rotation for p in primitives]
         n = len(primitives)
         self._others = ~np.eye(n, dtype=bool)
+        self.sigma_ = np.concatenate(sig)
+        self.kept_ = np.ones(self.n_components_, dtype=bool)
+        if self._hand is not None:
+            self.kept_ = self._hand_clear(self._qc.means[None], self.owner_[None])[0]
+            if not self.kept_.any():  # nothing left to plan with: keep the thesis' test
+                self.kept_[:] = True
         return self
+
+    def _hand_clear(self, q: np.ndarray, owner: np.ndarray) -> np.ndarray:
+        """Whether the hand at grasps ``q`` (n, c, 9) on the primitives ``owner`` (n, c) keeps
+        every hand point outside the other primitives, (n, c)."""
+        assert self._hand is not None
+        rot = o6_to_matrix(q[..., 3:])  # (n, c, 3, 3)
+        pts = q[..., None, :3] + np.einsum("ncij,mj->ncmi", rot, self._hand)  # (n, c, m, 3)
+        trim = self.trim(pts)  # (n, c, m, N)
+        own = np.take_along_axis(trim, np.broadcast_to(owner[:, :, None, None],
+                                                       (*trim.shape[:3], 1)), axis=3)[..., 0]
+        out: np.ndarray = own.min(axis=2) > self.feasibility_threshold
+        return out
 
     # ------------------------------------------------------------------ geometry
 
@@ -239,7 +265,8 @@ class CompoundGraspModel(Estimator):
         pass (the single-query path is dominated by the sigmoids)."""
         d = np.sqrt(self._qc.mahalanobis_sq(Q))
         mu = self._qc.means[None]
-        scale = np.where(d < self.sigma, 1.0, self.sigma / np.maximum(d, 1e-300))
+        sig = self.sigma_[None]
+        scale = np.where(d < sig, 1.0, sig / np.maximum(d, 1e-300))
         q_star = mu + scale[..., None] * (Q[:, None, :] - mu)
         trim = self.trim(np.concatenate([q_star[..., :3], Q[:, None, :3]], axis=1))
         k = self.n_components_
@@ -254,14 +281,7 @@ class CompoundGraspModel(Estimator):
         c = min(int(self.hand_candidates), d.shape[1])
         order = np.argsort(np.where(ok, d, np.inf), axis=1)[:, :c]  # (n, c)
         rows = np.arange(len(d))[:, None]
-        q = q_all[rows, order]  # (n, c, 9)
-        rot = o6_to_matrix(q[..., 3:])  # (n, c, 3, 3)
-        pts = q[..., None, :3] + np.einsum("ncij,mj->ncmi", rot, self._hand)  # (n, c, m, 3)
-        trim = self.trim(pts)  # (n, c, m, N)
-        owner = self.owner_[order]  # (n, c)
-        own = np.take_along_axis(trim, np.broadcast_to(owner[:, :, None, None],
-                                                       (*trim.shape[:3], 1)), axis=3)[..., 0]
-        clear = (own.min(axis=2) > self.feasibility_threshold) & ok[rows, order]
+        clear = self._hand_clear(q_all[rows, order], self.owner_[order]) & ok[rows, order]
         found = clear.any(axis=1)
         first = np.argmax(clear, axis=1)
         chosen = np.where(found, order[np.arange(len(d)), first], k)
@@ -288,12 +308,12 @@ class CompoundGraspModel(Estimator):
         self.check_is_fitted()
         Q = check_rows(Q, N_Q, "Q")
         q_all, d, l_k, trim_q = self._projections_and_trim(Q)
-        ok = l_k > self.feasibility_threshold
+        ok = (l_k > self.feasibility_threshold) & self.kept_[None]
         any_ok: np.ndarray = np.asarray(ok.any(axis=1))
         # Nearest by Mahalanobis among feasible projections; none feasible: nearest overall.
         k = np.argmin(np.where(ok | ~any_ok[:, None], d, np.inf), axis=1)
         rows = np.arange(len(Q))
-        if self._hand is not None:
+        if self._hand is not None and self.hand_candidates > 0:
             k, any_ok = self._hand_choice(q_all, d, ok, k)
         q_star = q_all[rows, k]
         owner = self.owner_[k]
@@ -308,5 +328,5 @@ class CompoundGraspModel(Estimator):
             quat = matrix_to_quat(o6_to_matrix(q_star[:, 3:]))
         membership = (np.exp(-0.5 * d * d) * trim_q[:, self.owner_]).sum(axis=1)
         return CompoundPlans(q_star[:, :3].copy(), quat, theta, q_star, membership,
-                             d[rows, k] >= self.sigma, k, d[rows, k], owner, l_k[rows, k],
+                             d[rows, k] >= self.sigma_[k], k, d[rows, k], owner, l_k[rows, k],
                              any_ok)

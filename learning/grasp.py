@@ -376,6 +376,43 @@ class GraspModel(Estimator):
         return GraspPlans(q_star[:, :3].copy(), quat, theta, q_star,
                           np.exp(-0.5 * d * d).sum(axis=1), projected, k, dk)
 
+    # ------------------------------------------------------------------ validation
+
+    def boundary_points(self, per_component: int, rng: np.random.Generator) -> np.ndarray:
+        """``per_component`` grasps q (K·per_component, 9) on each component's ``sigma``
+        boundary, in uniformly random directions of its whitened space, component by
+        component: where planning puts a projected query (Eq. 3.17). θ for them is GMR
+        (``gmm_.predict``)."""
+        self.check_is_fitted()
+        qc = self._qc
+        k = len(qc.means)
+        z = rng.normal(size=(k, per_component, N_Q))
+        z *= self.sigma / np.linalg.norm(z, axis=2, keepdims=True)
+        # (q − μ)ᵀ U = z with Σ⁻¹ = U Uᵀ, so q − μ = U⁻ᵀ z
+        dq = np.linalg.solve(qc.prec.transpose(0, 2, 1)[:, None], z[..., None])[..., 0]
+        out: np.ndarray = (qc.means[:, None, :] + dq).reshape(-1, N_Q)
+        return out
+
+    def pruned(self, keep: Any) -> GraspModel:
+        """A copy with only the components ``keep`` (K,) bool, priors renormalised: a
+        component whose σ-boundary grasps failed in simulation plans nothing then."""
+        self.check_is_fitted()
+        mask = np.asarray(keep, dtype=bool)
+        if mask.shape != (self.n_components_,) or not mask.any():
+            raise ParameterError(f"keep: expected ({self.n_components_},) booleans with at least "
+                                 f"one True, got shape {mask.shape}")
+        g = self.gmm_
+        weights = g.weights_[mask] / g.weights_[mask].sum()
+        gmm = GMM.from_parameters(weights, g.means_[mask], g.covariances_[mask],
+                                  input_dims=tuple(range(N_Q)), data_mean=g.data_mean_,
+                                  data_scale=g.data_scale_)
+        gmm.reg_covar = g.reg_covar
+        model = GraspModel(int(mask.sum()), sigma=self.sigma, metric=self.metric,
+                           reg_covar=self.reg_covar, random_state=self.random_state)
+        model.selection_ = self.selection_
+        model._set(gmm)
+        return model
+
     # ------------------------------------------------------------------ arrays
 
     def to_arrays(self) -> dict[str, np.ndarray]:

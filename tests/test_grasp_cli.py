@@ -138,13 +138,14 @@ def test_bench_plans_and_executes_and_prints_the_table_3_1_row(models: Models,
     assert verified(rrd, tmp_path) and sum(rows(rrd).values()) > 0
     row = json.loads(res.stdout)
     manifest = json.loads((models.cylinder / "manifest.json").read_text())
-    assert row["queries"] == 20 and row["components"] == 4
+    # 4 Gaussians fitted; those whose σ-boundary grasps failed in simulation are dropped
+    assert row["queries"] == 20 and row["components"] == manifest["metrics"]["components"] <= 4
     assert row["training_size"] == manifest["metrics"]["training_size"]
     for key in ("force_closure_rate", "lift_rate", "collision_rate", "projected_rate"):
         assert 0.0 <= row[key] <= 1.0
     assert row["lift_rate"] <= 1.0 - row["collision_rate"] + 1e-12  # no lift from a collision
     assert row["plan_us_median"] > 0 and row["plan_us_p99"] >= row["plan_us_median"]
-    assert row["sigma"] == 1.0 and row["approach_m"] == 0.0
+    assert row["sigma"] == manifest["metrics"]["sigma"] and row["approach_m"] == 0.0
     assert row["force_closure_rate_as_planned"] == row["force_closure_rate"]
     assert row["backed_off_rate"] == 0.0
     text = call_cli("bench", "grasp", "--model", str(models.cylinder), "--queries", "10",

@@ -36,7 +36,6 @@ def test_hand_placed_around_a_cylinder_closes_on_it_with_three_fingers(world: Gr
     r = world.try_grasp(AROUND_TOP_M, FROM_ABOVE, 0.0)
     assert not r.in_collision
     assert r.n_fingers_in_contact == 3
-    assert np.all(r.contact_forces_n > 1.0)
     assert np.all(r.theta_rad[1:] < 1.5)  # stopped by the object, not the joint limit
     # contacts lie on the cylinder's side, normals pointing at its axis
     np.testing.assert_allclose(np.hypot(*r.contact_points_m[:, :2].T), 0.03, atol=1e-3)

@@ -274,8 +274,24 @@ def test_the_hand_test_keeps_every_hand_point_outside_the_other_primitives(
     r_checked = worst_other_r(checked)[checked.feasible]
     assert (r_checked > 1).all()  # every point of every found hand outside the neighbour
     assert (worst_other_r(plain) <= 1).any()  # the palm test alone lets some hands in
-    # where the thesis' choice already clears the neighbour, the hand test keeps it
-    clear = worst_other_r(plain) > 1
+    # where the thesis' choice already clears the neighbour and its component survived the
+    # trim, the hand test keeps it
+    clear = (worst_other_r(plain) > 1) & guarded.kept_[plain.component]
     np.testing.assert_array_equal(checked.component[clear], plain.component[clear])
     with pytest.raises(ValueError, match="hand_points_m"):
         CompoundGraspModel(hand_points_m=np.zeros((3, 2))).fit(parse_compound(doc()), models)
+
+
+def test_the_hand_trim_drops_exactly_the_components_whose_mean_hand_reaches_a_neighbour(
+        models: dict[str, GraspModel], knob: CompoundGraspModel) -> None:
+    hand = _hand_box()
+    trimmed = CompoundGraspModel(hand_points_m=hand).fit(parse_compound(doc()), models)
+    means = trimmed._qc.means
+    worst = np.array([trimmed.primitives_[1 - o].r(m[:3] + hand @ o6_to_matrix(m[3:]).T).min()
+                      for m, o in zip(means, trimmed.owner_, strict=True)])
+    assert trimmed.kept_.any() and not trimmed.kept_.all()
+    assert (worst[trimmed.kept_] > 1).all()  # a kept component's mean hand clears the other
+    assert (worst[~trimmed.kept_] < 1.05).all()  # a dropped one reaches (about) into it
+    # planning never picks a trimmed component where a kept one is feasible
+    plans = trimmed.plan_batch(random_queries(200, 11))
+    assert trimmed.kept_[plans.component[plans.feasible]].all()

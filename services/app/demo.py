@@ -19,13 +19,15 @@ from learning.errors import PbdlabError
 from services.app.progress import Progress, silent
 
 __all__ = ["BOTTLE_TRIALS", "DATA", "MODELS", "BoxStep", "BottleStep", "DemonstrationStep",
-           "GRASP_CANDIDATES", "GRASP_POSES", "GRASP_SIGMA", "GraspStep", "boxes_step",
+           "GRASP_CANDIDATES", "GRASP_COMPONENTS", "GRASP_POSES", "GraspStep", "boxes_step",
            "bottle_step", "demonstration_step", "grasp_step"]
 
 BOTTLE_TRIALS = 2  # trials per setup of Table 4.1 (the thesis and the README use 3)
 GRASP_POSES = 10  # starting poses planned and executed per object
 GRASP_CANDIDATES = 3000  # lattice poses per object for the demo's small models
-GRASP_SIGMA = 0.25  # the cut-off that planned best in the README's sweep (thesis: 1)
+# The demo's planning-success scan (pbdlab train grasp scans 10–55 Gaussians on 200 poses).
+GRASP_COMPONENTS = (10, 20, 40)
+GRASP_VALIDATION_QUERIES = 100
 BOX_TRIALS = 5  # demonstrations per primitive, as the thesis
 MODELS = "models"  # OUT/models: every model folder the demo trains, as pbdlab serve reads
 DATA = "data"  # OUT/data: the grasp dataset the demo's training job reads
@@ -147,31 +149,36 @@ def _small_grasp_model(spec: Any, seed: int, out: Path | None = None, name: str 
     from learning.grasp import GraspModel
     from services.sim.grasp.data import generate, write_dataset
     from services.trainer.artifact import file_sha256
-    from services.trainer.grasp import fit_grasp, load_grasp_model
+    from services.trainer.grasp import fit_grasp
 
     ds = generate(spec, GRASP_CANDIDATES, seed=seed, jobs=2)
     if ds.n_kept < 20:
         return None, (f"{ds.n_kept} force-closure grasps of {GRASP_CANDIDATES}, too few for "
                       f"a model")
-    k = min(20, ds.n_kept // 10)
-    if out is None:
-        model = GraspModel(k, sigma=GRASP_SIGMA, random_state=seed).fit(ds.features())
-    else:
-        folder, data = out / MODELS / name, out / DATA / f"{name}.grasps"
+    trained_on = []
+    if out is not None:
+        data = out / DATA / f"{name}.grasps"
         write_dataset(data, ds)
         arrays = data / "arrays.npz"
-        fit_grasp(ds, [{"file": str(arrays), "sha256": file_sha256(arrays)}], seed=seed,
-                  n_components=k, sigma=GRASP_SIGMA).write(folder)
-        model = load_grasp_model(folder).model
-    return model, f"{ds.n_kept} force-closure grasps in {ds.elapsed_s:.0f} s, {k} Gaussians"
+        trained_on = [{"file": str(arrays), "sha256": file_sha256(arrays)}]
+    fitted = fit_grasp(ds, trained_on, seed=seed, components=GRASP_COMPONENTS,
+                       queries=GRASP_VALIDATION_QUERIES)
+    if out is not None:
+        fitted.write(out / MODELS / name)
+    model = GraspModel.from_arrays(fitted.arrays)
+    chosen = fitted.report["selection"]["chosen"]
+    return model, (f"{ds.n_kept} force-closure grasps in {ds.elapsed_s:.0f} s, "
+                   f"{model.n_components_} Gaussians at {model.sigma:g} σ chosen by planning "
+                   f"success ({chosen['force_closure_rate']:.0%} of "
+                   f"{GRASP_VALIDATION_QUERIES} validation plans)")
 
 
 def grasp_step(seed: int, progress: Progress = silent, out: Path | None = None) -> GraspStep:
     """Small grasp models trained now; grasps planned and executed on the familiar cylinder
     and on the novel spray flask built from its box primitives with no retraining. With
     ``out`` the cylinder's model is written to OUT/models too."""
-    from learning.compound_grasp import CompoundGraspModel
     from learning.superquadric import parse_compound
+    from services.app.grasp import combine
     from services.sim.grasp.catalogue import FAMILIAR, PRIMITIVES, compound_path
     from services.sim.grasp.execute import bench_plans
     from services.sim.grasp.world import compound_spec
@@ -192,7 +199,7 @@ def grasp_step(seed: int, progress: Progress = silent, out: Path | None = None) 
             models[name] = m
     label = "novel spray flask (3 boxes, primitives combined, no retraining)"
     if len(models) == len({p.name for p in prims}):
-        combined = CompoundGraspModel(sigma=GRASP_SIGMA).fit(prims, models)
+        combined = combine(doc, models, "spray_flask")
         outcomes.append(GraspOutcome(label, bench_plans(compound_spec(doc), combined,
                                                         GRASP_POSES, seed=seed, jobs=2),
                                      "combined from its primitives"))

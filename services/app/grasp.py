@@ -9,6 +9,7 @@ both answer ``plan(q)`` and ``plan_batch(Q)``.
 from __future__ import annotations
 
 import copy
+import functools
 import json
 import math
 import time
@@ -71,7 +72,7 @@ def object_spec(*, name: str | None = None, superquadric: tuple[float, ...] | No
 class GenerateGraspsRequest:
     spec: Any  # services.sim.grasp.world.ObjectSpec, from object_spec()
     out: Path
-    n: int = 20000
+    n: int = 6000  # lattice poses: 1,800–2,400 grasps kept on the familiar objects
     seed: int = 0
     jobs: int = 2
 
@@ -104,9 +105,11 @@ def generate_grasps(req: GenerateGraspsRequest, progress: Progress = silent) -> 
 class TrainGraspRequest:
     data: Path
     out: Path
-    n_components: int | None = None  # None: BIC over 1..40
-    sigma: float = 1.0  # membership cut-off that planning projects onto, standard deviations
+    n_components: int | None = None  # None: chosen by ``select``
+    sigma: float | None = None  # cut-off planning projects onto, std devs; None: by ``select``
     seed: int = 0
+    select: str = "planning"  # or "bic" (services.trainer.grasp)
+    jobs: int = 2  # processes executing the planning scan's validation plans
 
 
 @dataclass(frozen=True)
@@ -121,9 +124,11 @@ def train_grasp(req: TrainGraspRequest, progress: Progress = silent) -> TrainedG
     if req.n_components is not None and not (isinstance(req.n_components, int)
                                              and req.n_components >= 1):
         raise ParameterError(f"n_components must be at least 1, got {req.n_components!r}")
-    _positive("sigma", req.sigma)
+    if req.sigma is not None:
+        _positive("sigma", req.sigma)
     report = fit_and_write(req.data, req.out, seed=req.seed, n_components=req.n_components,
-                           sigma=req.sigma, progress=progress)
+                           sigma=req.sigma, select=req.select, jobs=req.jobs,
+                           progress=progress)
     return TrainedGrasp(req.out, report)
 
 
@@ -146,6 +151,16 @@ def combine(doc: Any, models: dict[str, Any], where: str = "object") -> Any:
     return _combined(prims, models, where)
 
 
+@functools.cache
+def hand_points() -> np.ndarray:
+    """Points on the open hand (palm frame, m) for the combined models' hand trim: where the
+    hand is must stay outside the primitives it does not grasp (thesis §3.6)."""
+    from services.sim.grasp.world import GraspWorld
+
+    with GraspWorld() as world:
+        return world.hand_points_m()
+
+
 def _combined(prims: list[Any], models: dict[str, Any], where: str) -> Any:
     from learning.compound_grasp import CompoundGraspModel
 
@@ -153,7 +168,8 @@ def _combined(prims: list[Any], models: dict[str, Any], where: str) -> Any:
     missing = sorted(names - set(models))
     if missing:
         raise ParameterError(f"{where}: no grasp model for primitive {missing[0]!r}")
-    return CompoundGraspModel().fit(prims, {n: models[n] for n in names})
+    return CompoundGraspModel(hand_points_m=hand_points()).fit(prims,
+                                                               {n: models[n] for n in names})
 
 
 def compound_planner(object_path: Path, primitives: Path,
@@ -261,7 +277,10 @@ def plan_grasp(req: PlanGraspRequest, store: ModelStore = DEFAULT_STORE) -> Plan
 
 @dataclass(frozen=True)
 class BenchGraspRequest:
-    model: Path
+    """A model folder, or a compound object with its primitives' model folders (the row of
+    Table 3.2: the primitive models combined, no retraining)."""
+
+    model: Path | None = None
     queries: int = 3000
     seed: int = 0
     jobs: int = 2
@@ -269,6 +288,8 @@ class BenchGraspRequest:
     sigma: float | None = None  # None: the model's own cut-off
     approach_cm: float = 0.0  # guarded approach, at most this far back along the approach axis
     rerun: RerunTarget | None = None  # the plans shown live when the bench is done
+    object_path: Path | None = None
+    primitives: Path | None = None
 
 
 def bench_grasps(req: BenchGraspRequest, store: ModelStore = DEFAULT_STORE,
@@ -285,6 +306,12 @@ def bench_grasps(req: BenchGraspRequest, store: ModelStore = DEFAULT_STORE,
         _positive("sigma", req.sigma)
     if not (math.isfinite(req.approach_cm) and 0.0 <= req.approach_cm <= 20.0):
         raise ParameterError(f"approach_cm must be in [0, 20], got {req.approach_cm!r}")
+    config = GraspWorldConfig(approach_m=req.approach_cm / 100.0)
+    if (req.model is None) == (req.object_path is None):
+        raise ParameterError("bench: give either model or object_path (with primitives)")
+    if req.object_path is not None:
+        return _bench_compound(req, store, config)
+    assert req.model is not None
     loaded = store.load(req.model, "grasp")
     model = loaded.model
     if req.sigma is not None:  # a copy: the cached model keeps its own cut-off
@@ -295,7 +322,7 @@ def bench_grasps(req: BenchGraspRequest, store: ModelStore = DEFAULT_STORE,
                       seed=req.seed, jobs=max(1, req.jobs), lift=req.lift,
                       training_size=metrics.get("training_size"),
                       training_epsilon_mean=metrics.get("training_quality_mean"),
-                      config=GraspWorldConfig(approach_m=req.approach_cm / 100.0))
+                      config=config)
     row["sigma"] = float(model.sigma)
     if req.rerun is not None:
         from services.app.live import showing
@@ -303,6 +330,35 @@ def bench_grasps(req: BenchGraspRequest, store: ModelStore = DEFAULT_STORE,
         with showing(req.rerun, on_live) as view:
             assert view is not None
             _show_bench(view, ObjectSpec.from_dict(loaded.object_spec), model, req, row)
+    return row
+
+
+def _bench_compound(req: BenchGraspRequest, store: ModelStore, config: Any) -> dict[str, Any]:
+    """The row of Table 3.2 for the compound object of ``req.object_path``."""
+    from services.sim.grasp.execute import bench_plans
+    from services.sim.grasp.world import compound_spec
+
+    if req.primitives is None:
+        raise ParameterError("object_path needs primitives: a folder of one model folder per "
+                             "primitive")
+    if req.rerun is not None:
+        raise ParameterError("rerun: the live view shows a model's bench (model), not a "
+                             "compound object's")
+    assert req.object_path is not None
+    built = compound_planner(req.object_path, req.primitives, store)
+    planner = built.planner
+    if req.sigma is not None:
+        planner = copy.copy(planner)
+        planner.sigma_ = np.full(planner.n_components_, req.sigma)
+    try:
+        spec = compound_spec(Path(req.object_path))
+    except ValueError as exc:
+        raise ParameterError(f"{req.object_path}: {exc}") from None
+    row = bench_plans(spec, planner, req.queries, seed=req.seed, jobs=max(1, req.jobs),
+                      lift=req.lift, config=config)
+    row.update(object=str(req.object_path), primitives=str(req.primitives),
+               sigma=float(np.mean(planner.sigma_)),
+               components_kept=int(planner.kept_.sum()))
     return row
 
 

@@ -28,7 +28,14 @@ def register(sub: Any) -> None:
                     "(fingers close until contact), and prints the row of Table 3.1: training "
                     "size, components, force-closure found, training and result quality, "
                     "planning time; plus the lift test (10 cm, held 1 s).")
-    b.add_argument("--model", type=Path, required=True, help="grasp model folder")
+    what = b.add_mutually_exclusive_group(required=True)
+    what.add_argument("--model", type=Path, help="grasp model folder (a row of Table 3.1)")
+    what.add_argument("--object", type=Path, metavar="COMPOUND.json",
+                      help="a compound object (needs --primitives): its primitives' models "
+                           "combined, no retraining (a row of Table 3.2)")
+    b.add_argument("--primitives", type=Path, metavar="DIR",
+                   help="with --object: DIR/<primitive name>/ model folders (pbdlab train "
+                        "grasp)")
     b.add_argument("--queries", type=positive_int, default=3000,
                    help="starting poses (default 3000)")
     add_seed(b, "starting-pose")
@@ -47,22 +54,31 @@ def register(sub: Any) -> None:
 
 
 def grasp(args: argparse.Namespace) -> int:
+    from learning.errors import PbdlabError
     from services.app.grasp import BenchGraspRequest, bench_grasps
     from services.cli.live import after_run, announce
 
     rerun = rerun_target(args)
     views: list[Any] = []
     announce(rerun, "pbdlab bench grasp")
+    if (args.object is None) != (args.primitives is None):
+        raise PbdlabError("--object and --primitives go together (a compound object and its "
+                          "primitives' model folders)")
     row = bench_grasps(BenchGraspRequest(args.model, queries=args.queries, seed=args.seed,
                                          jobs=args.jobs, lift=not args.no_lift,
                                          sigma=args.sigma, approach_cm=args.approach_cm,
-                                         rerun=rerun), on_live=views.append)
+                                         rerun=rerun, object_path=args.object,
+                                         primitives=args.primitives), on_live=views.append)
     if args.json:
         out_json(row)
     else:
         out("\n".join(row_lines(row)))
     after_run(views)
     return 0
+
+
+def _num(x: float | None) -> str:
+    return "—" if x is None else f"{x:.4f}"
 
 
 def row_lines(row: dict[str, Any]) -> list[str]:
@@ -72,8 +88,9 @@ def row_lines(row: dict[str, Any]) -> list[str]:
 
     return [f"object: {row['object']} ({row['queries']} starting poses, "
             f"{pct(row['projected_rate'])} projected)",
-            f"  Number of training data          {row['training_size']}",
-            f"  Average grasp quality (train)    {row['training_epsilon_mean']:.4f}",
+            f"  Number of training data          {row['training_size'] or '—'}",
+            f"  Average grasp quality (train)    "
+            f"{_num(row['training_epsilon_mean'])}",
             f"  Number of Gaussians              {row['components']} "
             f"(cut-off {row.get('sigma', 1.0):g} σ)",
             f"  Force-closure grasp found        {pct(row['force_closure_rate'])}"

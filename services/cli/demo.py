@@ -75,10 +75,10 @@ def grasps(args: argparse.Namespace) -> int:
     from services.app import demo as steps
 
     out(f"\nGrasp planning (thesis ch. 3): SMALL models trained now, {steps.GRASP_CANDIDATES} "
-        f"lattice poses per object (the README's figures use 20000), cut-off "
-        f"{steps.GRASP_SIGMA:g} σ; {steps.GRASP_POSES} random starting poses each, planned "
-        f"in closed form and executed in pybullet (fingers close until contact, then a "
-        f"10 cm lift)")
+        f"lattice poses per object (pbdlab sim grasps' default is 6000), Gaussians and "
+        f"cut-off chosen by planning success; {steps.GRASP_POSES} random starting poses each, "
+        f"planned in closed form and executed in pybullet (fingers close until contact, then "
+        f"a 10 cm lift)")
     step = steps.grasp_step(args.seed, lines_progress("  "), out=args.out)
     for o in step.outcomes:
         if o.row is None:
@@ -89,8 +89,8 @@ def grasps(args: argparse.Namespace) -> int:
             f"and held {round(row['lift_rate'] * n)}/{n}, in collision "
             f"{round(row['collision_rate'] * n)}/{n}; planning {row['plan_us_median']:.0f}"
             f" µs median (thesis: 4-22 ms)")
-    out("  (these rates fall short of the thesis' 85-100 %; the README has the measured "
-        "figures and why)")
+    out("  (the thesis: 85-100 % force closure on familiar objects, 82-92 % on novel ones; "
+        "the README has the measured rates over 500 poses each)")
     return 0
 
 

@@ -28,8 +28,8 @@ def register(sub: Any) -> None:
                       help="a compound object: a JSON file of placed primitives, or one of "
                            "novel_object, spray_flask, bedside_table")
     g.add_argument("--out", type=Path, required=True, help="dataset folder to write")
-    g.add_argument("--n", type=number(1, 10_000_000, integer=True), default=20000,
-                   help="candidate hand poses (default 20000)")
+    g.add_argument("--n", type=number(1, 10_000_000, integer=True), default=6000,
+                   help="candidate hand poses (default 6000)")
     add_seed(g)
     add_jobs(g)
     g.set_defaults(handler=grasps)

@@ -38,16 +38,22 @@ def register(sub: Any) -> None:
 
     t = kind.add_parser(
         "grasp", help="grasp skill: the grasp GMM of one object from generated grasps (ch. 3)",
-        description="A GMM over (hand position, 6-D orientation, finger joints), components "
-                    "by BIC checked by 5-fold cross-validation; writes a model folder.")
+        description="A GMM over (hand position, 6-D orientation, finger joints); the number "
+                    "of Gaussians and the cut-off are chosen by planning success: each "
+                    "candidate plans 200 random starting poses, executed in the grasp world "
+                    "(--select bic: Gaussians by BIC, cut-off 1); writes a model folder.")
     t.add_argument("--data", type=Path, required=True, help="grasp dataset (pbdlab sim grasps)")
     t.add_argument("--out", type=Path, required=True, help="model folder to write")
     t.add_argument("--components", type=number(1, 1000, integer=True), default=None,
-                   help="fix the number of Gaussians (default: BIC over 1–40)")
-    t.add_argument("--sigma", type=number(0, 10, lo_open=True), default=1.0,
-                   help="membership cut-off in standard deviations that planning projects "
-                        "onto (default 1, the thesis')")
+                   help="fix the number of Gaussians (default: chosen from 10, 20, 30, 40, 55)")
+    t.add_argument("--sigma", type=number(0, 10, lo_open=True), default=None,
+                   help="fix the membership cut-off in standard deviations that planning "
+                        "projects onto (default: chosen from 1, 0.5, 0.25; the thesis' is 1)")
+    t.add_argument("--select", choices=("planning", "bic"), default="planning",
+                   help="how unset --components/--sigma are chosen: planning success "
+                        "(default) or BIC over 1–40 with σ 1 (the thesis' rule)")
     add_seed(t, "fit")
+    add_jobs(t)
     t.set_defaults(handler=grasp)
 
     t = kind.add_parser(
@@ -106,13 +112,19 @@ def grasp(args: argparse.Namespace) -> int:
     from services.app.grasp import TrainGraspRequest, train_grasp
 
     res = train_grasp(TrainGraspRequest(args.data, args.out, n_components=args.components,
-                                        sigma=args.sigma, seed=args.seed), lines_progress())
+                                        sigma=args.sigma, seed=args.seed, select=args.select,
+                                        jobs=args.jobs), lines_progress())
     report = res.report
-    sel = report.get("selection")
-    cv = "" if sel is None else (f"; 5-fold CV best K={sel['cv_best']} "
-                                 f"({'agrees' if sel['cv_agrees'] else 'differs'})")
+    sel = report.get("selection") or {}
+    how = ""
+    if sel.get("by") == "bic":
+        how = (f" (BIC; 5-fold CV best K={sel['cv_best']}, "
+               f"{'agrees' if sel['cv_agrees'] else 'differs'})")
+    elif sel.get("by") == "planning":
+        how = (f" (planning success: {sel['chosen']['force_closure_rate']:.0%} of "
+               f"{sel['queries']} validation plans force closure)")
     out(f"{report['object_name']}: {report['training_size']} grasps, "
-        f"{report['components']} Gaussians{cv}; training mean ε "
+        f"{report['components']} Gaussians, σ {report['sigma']:g}{how}; training mean ε "
         f"{report['training_quality_mean']:.4f}; model: {args.out}")
     return 0
 

@@ -57,6 +57,9 @@ class GenerationParams:
     gaps_m: tuple[float, ...] = (0.0, 0.03, 0.06, 0.09)  # palm face to surface
     position_noise_m: float = 0.005
     tilt_noise_rad: float = 0.05
+    # The roll about the palm normal: fixed by the lattice (the thesis' "fixed finger
+    # directions", Fig. 3-3) plus this noise; ``None`` draws it uniformly in [0, 2π).
+    roll_noise_rad: float | None = 0.05
     mu: float = 0.5  # friction used for ε (conservative: the pads have 1.2)
     n_edges: int = 8
 
@@ -138,7 +141,9 @@ def candidates(
     d = np.repeat(dirs, n_shells, axis=0)[:n_candidates]
     dist = (np.repeat(surface, n_shells) + PALM_FACE_M + np.tile(gaps, n_dirs))[:n_candidates]
     pos = d * dist[:, None] + rng.normal(0.0, params.position_noise_m, (n_candidates, 3))
-    roll = Rotation.from_rotvec(np.outer(rng.uniform(0, 2 * np.pi, n_candidates), [0, 0, 1]))
+    roll_rad = (rng.uniform(0, 2 * np.pi, n_candidates) if params.roll_noise_rad is None
+                else rng.normal(0.0, params.roll_noise_rad, n_candidates))
+    roll = Rotation.from_rotvec(np.outer(roll_rad, [0, 0, 1]))
     tilt = Rotation.from_rotvec(rng.normal(0.0, params.tilt_noise_rad, (n_candidates, 3)))
     rot = tilt * _palm_towards(d) * roll
     quat = rot.as_quat()[:, [3, 0, 1, 2]]

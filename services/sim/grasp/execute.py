@@ -32,7 +32,8 @@ from learning.grasp_quality import epsilon_quality
 from services.sim.grasp.data import GenerationParams
 from services.sim.grasp.world import GraspWorld, GraspWorldConfig, ObjectSpec
 
-__all__ = ["GAP_RANGE_M", "Outcome", "Planner", "bench_plans", "draw_queries", "execute"]
+__all__ = ["GAP_RANGE_M", "Outcome", "Planner", "bench_plans", "draw_queries", "execute",
+           "execute_rows", "query_poses"]
 
 GAP_RANGE_M = (0.03, 0.50)  # §3.3: initial hand 3–50 cm from the object surface
 _CHUNK = 10  # executions per task sent to a worker
@@ -105,6 +106,15 @@ def draw_queries(world: GraspWorld, n: int, rng: np.random.Generator,
     return u * (surface + gap)[:, None], quat
 
 
+def query_poses(spec: ObjectSpec, n: int, rng: np.random.Generator,
+                config: GraspWorldConfig | None = None) -> np.ndarray:
+    """:func:`draw_queries` around ``spec`` as planner queries q (n, 9) = [h, o6]."""
+    with GraspWorld(config) as world:
+        world.set_object(spec)
+        pos, quat = draw_queries(world, n, rng)
+    return pose_to_q(pos, quat)
+
+
 # -- executions (in worker processes) ---------------------------------------------------------
 _WORLD: GraspWorld | None = None
 
@@ -154,6 +164,25 @@ def _time_single_plans(planner: Planner, Q: np.ndarray) -> np.ndarray:
     return out
 
 
+def execute_rows(spec: ObjectSpec, position: Any, quat_wxyz: Any, theta: Any, *, mu: float,
+                 n_edges: int, lift: bool, jobs: int = 2,
+                 config: GraspWorldConfig | None = None) -> np.ndarray:
+    """Execute planned grasps (n, 3) m / (n, 4) wxyz / (n, n_theta) rad on ``spec`` over
+    ``jobs`` spawn processes; rows (n, 10): in_collision, ε, force closure, lifted (−1 not
+    asked), contacts, θ (4), back-off (m). The same whatever ``jobs`` is."""
+    config = config or GraspWorldConfig()
+    tasks = _tasks(np.asarray(position, dtype=float), np.asarray(quat_wxyz, dtype=float),
+                   np.asarray(theta, dtype=float), mu, n_edges, lift)
+    if jobs <= 1:
+        with GraspWorld(config) as world:
+            world.set_object(spec)
+            parts = [_rows(world, t) for t in tasks]
+    else:
+        with mp.get_context("spawn").Pool(jobs, _init_worker, (spec, config)) as pool:
+            parts = list(pool.imap(_worker_rows, tasks))
+    return np.vstack(parts) if parts else np.zeros((0, _COLUMNS))
+
+
 def bench_plans(
     spec: ObjectSpec,
     planner: Planner,
@@ -178,26 +207,13 @@ def bench_plans(
     """
     params = params or GenerationParams()
     config = config or GraspWorldConfig()
-    rng = np.random.default_rng(seed)
-    with GraspWorld(config) as world:
-        world.set_object(spec)
-        pos0, quat0 = draw_queries(world, queries, rng)
-    Q = pose_to_q(pos0, quat0)
+    Q = query_poses(spec, queries, np.random.default_rng(seed), config)
     plans: _Plans = planner.plan_batch(Q)
     plan_us = _time_single_plans(planner, Q)
-    pos, quat = np.asarray(plans.position), np.asarray(plans.quaternion_wxyz)
-    theta = np.asarray(plans.theta)
-    tasks = _tasks(pos, quat, theta, params.mu, params.n_edges, lift)
     t0 = time.perf_counter()
-    if jobs <= 1:
-        with GraspWorld(config) as world:
-            world.set_object(spec)
-            parts = [_rows(world, t) for t in tasks]
-    else:
-        with mp.get_context("spawn").Pool(jobs, _init_worker, (spec, config)) as pool:
-            parts = list(pool.imap(_worker_rows, tasks))
+    rows = execute_rows(spec, plans.position, plans.quaternion_wxyz, plans.theta, mu=params.mu,
+                        n_edges=params.n_edges, lift=lift, jobs=jobs, config=config)
     execute_s = time.perf_counter() - t0
-    rows = np.vstack(parts) if parts else np.zeros((0, _COLUMNS))
     fc = rows[:, 2] > 0
     as_planned = rows[:, 9] == 0
     lifted = rows[:, 3] > 0

@@ -50,12 +50,15 @@ class GraspWorldConfig:
     """Simulation and hand-control settings (s, rad, N·m, m)."""
 
     time_step_s: float = 1.0 / 240.0
-    open_flex_rad: float = 0.0  # Barrett-style open hand: fingers straight
-    close_speed_rad_s: float = 2.0
-    close_torque_nm: float = 1.0  # stall torque while closing onto the static object
-    stall_speed_rad_s: float = 0.05
-    stall_steps: int = 6
-    max_close_s: float = 1.5
+    # The open hand: fingers splayed to the flexion's lower limit (URDF), so an open hand
+    # around an object's side leaves its fingertips 9.7 cm from the palm axis, not 5.6 cm.
+    open_flex_rad: float = -0.35
+    # Closing (kinematic, as GraspIt!'s "clutch until contact"): each finger sweeps from open
+    # in steps of ``close_step_rad`` until one of its links touches the object, then the
+    # touching angle is bisected to ``close_resolution_rad`` (0.25 mm at the fingertip).
+    close_step_rad: float = 0.04
+    close_resolution_rad: float = 0.002
+    close_speed_rad_s: float = 2.0  # flexion speed of the lift test's grip
     contact_tol_m: float = 0.001  # a hand–object pair closer than this is a contact
     collision_tol_m: float = 0.0005  # deeper interpenetration of the placed hand: collision
     hold_force_n: float = 2000.0  # the hand constraint's force limit
@@ -79,7 +82,7 @@ class GraspResult:
     """Outcome of one closing of the hand, object frame.
 
     ``theta_rad`` is (spread, flex1, flex2, flex3); ``contact_normals`` point into the object
-    (the direction the hand pushes), unit; ``contact_forces_n`` are the normal forces, N.
+    (the direction the hand pushes), unit; ``contact_links`` the hand link of each contact.
     """
 
     hand_position_m: np.ndarray
@@ -88,7 +91,6 @@ class GraspResult:
     in_collision: bool
     contact_points_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     contact_normals: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
-    contact_forces_n: np.ndarray = field(default_factory=lambda: np.zeros(0))
     contact_links: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
     backed_off_m: float = 0.0  # how far the guarded approach stopped short of the plan, m
 
@@ -101,6 +103,47 @@ class GraspResult:
 def _xyzw(q_wxyz: np.ndarray) -> list[float]:
     w, x, y, z = (float(v) for v in q_wxyz)
     return [x, y, z, w]
+
+
+_POINT_SPACING_M = 0.01  # hand points: a grid this fine on every face
+
+
+def _grid(lo: float, hi: float) -> np.ndarray:
+    return np.linspace(lo, hi, max(2, int(np.ceil((hi - lo) / _POINT_SPACING_M)) + 1))
+
+
+def _shape_points(geometry: int, dims: Any) -> np.ndarray:
+    """Points on one collision shape's surface in its own frame, 1 cm apart on every face
+    (see :meth:`GraspWorld.hand_points_m`)."""
+    if geometry == p.GEOM_BOX:
+        half = 0.5 * np.asarray(dims[:3], dtype=float)
+        faces = []
+        for axis in range(3):
+            u, v = [a for a in range(3) if a != axis]
+            gu, gv = np.meshgrid(_grid(-half[u], half[u]), _grid(-half[v], half[v]))
+            for side in (-1.0, 1.0):
+                f = np.zeros((gu.size, 3))
+                f[:, u], f[:, v], f[:, axis] = gu.ravel(), gv.ravel(), side * half[axis]
+                faces.append(f)
+        return np.vstack(faces)
+    if geometry == p.GEOM_CYLINDER:
+        return _cylinder_points(float(dims[1]), float(dims[0]))
+    radius = float(dims[0])
+    return radius * np.vstack([np.eye(3), -np.eye(3)])
+
+
+def _cylinder_points(radius: float, length: float) -> np.ndarray:
+    """Points 1 cm apart on a z-axis cylinder centred at the origin: both end discs and the
+    side."""
+    a = np.linspace(0, 2 * np.pi, max(8, int(2 * np.pi * radius / _POINT_SPACING_M)),
+                    endpoint=False)
+    ring = np.c_[radius * np.cos(a), radius * np.sin(a)]
+    side = np.vstack([np.c_[ring, np.full(len(a), z)]
+                      for z in _grid(-0.5 * length, 0.5 * length)])
+    gx, gy = np.meshgrid(_grid(-radius, radius), _grid(-radius, radius))
+    disc = np.c_[gx.ravel(), gy.ravel()][np.hypot(gx.ravel(), gy.ravel()) < radius]
+    ends = [np.c_[disc, np.full(len(disc), z)] for z in (-0.5 * length, 0.5 * length)]
+    return np.vstack([side, *ends])
 
 
 def _palm_axis(q_wxyz: np.ndarray) -> np.ndarray:
@@ -133,6 +176,8 @@ class GraspWorld:
         self._flex = [names[f"finger{i}_flex"] for i in FINGERS]
         self._distal = [names[f"finger{i}_distal"] for i in FINGERS]
         self._flex_limit = p.getJointInfo(self.hand, self._flex[0], physicsClientId=c)[9]
+        self._finger_links = [(names[f"finger{i}_flex"], names[f"finger{i}_distal"],
+                               names[f"finger{i}_tip"]) for i in FINGERS]
         self._hold = p.createConstraint(self.hand, -1, -1, -1, p.JOINT_FIXED, [0, 0, 0],
                                         [0, 0, 0], [0, 0, 5.0], physicsClientId=c)
         self.spec: ObjectSpec | None = None
@@ -315,21 +360,31 @@ class GraspWorld:
                                     forces=[10.0] * 3, physicsClientId=c)
         return states
 
-    def hand_points_m(self, spreads_rad: tuple[float, ...] = (0.0, 0.5)) -> np.ndarray:
-        """Corners of every hand link's bounding box with the hand open at the origin, in the
-        palm frame, m (8 per link per spread): where an open hand is, for the compound
-        model's neighbour test."""
+    def hand_points_m(self, spreads_rad: tuple[float, ...] = (0.0, 0.4, 0.785)) -> np.ndarray:
+        """Points on the open hand's collision shapes, in the palm frame, m: a 1 cm grid on
+        every face of the fingers' boxes and the palm's cylinder, the 6 poles of a pad; for
+        each spread. Where the open hand is, for the compound model's neighbour
+        test (:class:`learning.compound_grasp.CompoundGraspModel`)."""
         c, h = self.client, self.hand
         out = []
         for spread in spreads_rad:
             self._place(np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), spread,
                         np.full(3, self.config.open_flex_rad))
             for link in range(-1, p.getNumJoints(h, physicsClientId=c)):
-                lo, hi = (np.asarray(v) for v in p.getAABB(h, link, physicsClientId=c))
-                if np.any(hi - lo > 1.0):  # a link without collision shape reports a huge box
-                    continue
-                out.append(np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
-                                     for z in (lo[2], hi[2])]))
+                if link < 0:
+                    frame = p.getBasePositionAndOrientation(h, physicsClientId=c)
+                else:
+                    frame = p.getLinkState(h, link, physicsClientId=c)[:2]
+                for shape in p.getCollisionShapeData(h, link, physicsClientId=c):
+                    if shape[2] == p.GEOM_MESH:  # the palm's cylinder, loaded as a hull:
+                        lo, hi = (np.asarray(v) for v in p.getAABB(h, link, physicsClientId=c))
+                        out.append(_cylinder_points(0.5 * (hi[0] - lo[0]), hi[2] - lo[2])
+                                   + 0.5 * (lo + hi))  # the hand is at the origin
+                        continue
+                    local = _shape_points(shape[2], shape[3])
+                    pos, orn = p.multiplyTransforms(frame[0], frame[1], shape[5], shape[6])
+                    rot = np.array(p.getMatrixFromQuaternion(orn)).reshape(3, 3)
+                    out.append(local @ rot.T + np.asarray(pos))
         self._park()
         return np.unique(np.round(np.concatenate(out), 6), axis=0)
 
@@ -341,8 +396,8 @@ class GraspWorld:
     def try_grasp(self, hand_position_m: np.ndarray, hand_quat_wxyz: np.ndarray,
                   spread_rad: float) -> GraspResult:
         """Place the open hand (palm frame pose in the object frame, m and wxyz), drop it if
-        it penetrates the object, else close every finger until it stalls or hits its limit.
-        """
+        it penetrates the object, else close every finger until it touches the object or hits
+        its limit (:meth:`_close_finger`)."""
         if self.object < 0:
             raise RuntimeError("call set_object first")
         cfg, c = self.config, self.client
@@ -359,19 +414,46 @@ class GraspWorld:
             backed = free
             pos = pos - backed * _palm_axis(quat)
             self._place(pos, quat, spread_rad, open_flex)
-        p.setGravity(0, 0, 0, physicsClientId=c)
-        still = np.zeros(3, dtype=int)
-        for _ in range(int(cfg.max_close_s / cfg.time_step_s)):
-            states = self._drive_fingers(cfg.close_torque_nm)
-            at_limit = states[:, 0] >= self._flex_limit - 0.01
-            still = np.where(np.abs(states[:, 1]) < cfg.stall_speed_rad_s, still + 1, 0)
-            if np.all(at_limit | (still >= cfg.stall_steps)):
-                break
-            p.stepSimulation(physicsClientId=c)
-        flex = np.array([s[0] for s in p.getJointStates(self.hand, self._flex,
-                                                         physicsClientId=c)])
+        flex = np.array([self._close_finger(i) for i in range(len(FINGERS))])
         theta = np.r_[p.getJointState(self.hand, self._spread[0], physicsClientId=c)[0], flex]
         return GraspResult(pos, quat, theta, False, *self._contacts(), backed_off_m=backed)
+
+    def _close_finger(self, i: int) -> float:
+        """Close finger ``i`` (0-based) from open until a link of it touches the object or
+        the flexion limit; return its flexion, rad (the finger is left there).
+
+        The object is static and the hand held, so closing the fingers is kinematic: each
+        finger stops at its first contact, independently of the others (Bullet does not
+        collide a hand's links with each other). Stepping a dynamic simulation to the stall
+        gave the same stops at 10–30× the cost; the sweep is what makes generation fast.
+        """
+        cfg = self.config
+        lo = cfg.open_flex_rad  # known free (the open hand was tested)
+        q = lo
+        while q < self._flex_limit:
+            q = min(q + cfg.close_step_rad, self._flex_limit)
+            if self._finger_touches(i, q):
+                hi = q
+                while hi - lo > cfg.close_resolution_rad:
+                    mid = 0.5 * (lo + hi)
+                    lo, hi = (lo, mid) if self._finger_touches(i, mid) else (mid, hi)
+                self._set_finger(i, hi)
+                return hi
+            lo = q
+        return q
+
+    def _set_finger(self, i: int, q: float) -> None:
+        c, h = self.client, self.hand
+        p.resetJointState(h, self._flex[i], q, 0.0, physicsClientId=c)
+        p.resetJointState(h, self._distal[i], DISTAL_RATIO * q, 0.0, physicsClientId=c)
+
+    def _finger_touches(self, i: int, q: float) -> bool:
+        """Whether finger ``i`` at flexion ``q`` touches or penetrates the object."""
+        self._set_finger(i, q)
+        c = self.client
+        return any(p.getClosestPoints(self.hand, self.object, 0.0, linkIndexA=link,
+                                      physicsClientId=c)
+                   for link in self._finger_links[i])
 
     def _guarded_approach(self, pos: np.ndarray, quat: np.ndarray,
                           spread: float) -> float | None:
@@ -396,17 +478,17 @@ class GraspWorld:
             lo, hi = (lo, mid) if free(mid) else (mid, hi)
         return hi
 
-    def _contacts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        p.performCollisionDetection(physicsClientId=self.client)
-        pts = [pt for pt in p.getContactPoints(self.hand, self.object, physicsClientId=self.client)
-               if pt[8] < self.config.contact_tol_m]
+    def _contacts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Points on the object, inward normals and hand links of every hand–object pair
+        closer than ``contact_tol_m`` in the closed hand."""
+        pts = p.getClosestPoints(self.hand, self.object, self.config.contact_tol_m,
+                                 physicsClientId=self.client)
         if not pts:
-            return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros(0, dtype=int)
+            return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, dtype=int)
         points = np.array([pt[6] for pt in pts])  # on the object (B)
         normals = -np.array([pt[7] for pt in pts])  # normalOnB points B -> A: flip inwards
-        forces = np.array([pt[9] for pt in pts])
         links = np.array([pt[3] for pt in pts], dtype=int)
-        return points, normals, forces, links
+        return points, normals, links
 
     def lift_test(self, result: GraspResult) -> bool:
         """Grip the object of ``result`` (made dynamic, ``spec.mass_kg``), turn gravity on
