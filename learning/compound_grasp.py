@@ -109,7 +109,9 @@ class CompoundGraspModel(Estimator):
         fingers and the non-grasping part", to be solved "by further trimming the grasp
         distribution according to the finger trajectories"). With these points, a component
         whose mean grasp puts any of them inside another primitive (Π_{j≠i} s_j at or below
-        the threshold) is trimmed at fit time, which costs planning nothing; and with
+        the threshold), at its mean or at any of the 18 points σ along its principal axes
+        (where projected queries land), is trimmed at fit time, which costs planning
+        nothing; and with
         ``hand_candidates`` > 0 the nearest feasible projections of each query are also
         tested at every point and the nearest that passes wins. None: the thesis' test only.
     hand_candidates : int
@@ -187,10 +189,23 @@ class CompoundGraspModel(Estimator):
         self.sigma_ = np.concatenate(sig)
         self.kept_ = np.ones(self.n_components_, dtype=bool)
         if self._hand is not None:
-            self.kept_ = self._hand_clear(self._qc.means[None], self.owner_[None])[0]
+            self.kept_ = self._hand_clear_around_means()
             if not self.kept_.any():  # nothing left to plan with: keep the thesis' test
                 self.kept_[:] = True
         return self
+
+    def _hand_clear_around_means(self) -> np.ndarray:
+        """(K,) whether the hand clears the other primitives at each component's mean and
+        at ± σ along each of its 9 whitened axes."""
+        qc = self._qc
+        # (q − μ)ᵀ U = z with Σ⁻¹ = U Uᵀ: the axis points are μ + σ_k U_k⁻ᵀ (±e_i)
+        axes = np.vstack([np.eye(N_Q), -np.eye(N_Q)])  # (18, 9)
+        steps = np.linalg.solve(qc.prec.transpose(0, 2, 1)[:, None],
+                                axes[None, :, :, None])[..., 0]  # (K, 18, 9)
+        q = np.concatenate([qc.means[:, None],
+                            qc.means[:, None] + self.sigma_[:, None, None] * steps], axis=1)
+        owner = np.broadcast_to(self.owner_[:, None], q.shape[:2])
+        return np.asarray(self._hand_clear(q, owner).all(axis=1))
 
     def _hand_clear(self, q: np.ndarray, owner: np.ndarray) -> np.ndarray:
         """Whether the hand at grasps ``q`` (n, c, 9) on the primitives ``owner`` (n, c) keeps

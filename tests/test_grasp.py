@@ -262,3 +262,26 @@ def test_more_components_than_grasps_is_a_parameter_error_naming_n_components() 
     with pytest.raises(ParameterError, match="metric must be one of 'euclidean', "
                                              "'mahalanobis', got 'cosine'"):
         GraspModel(2, metric="cosine").fit(X)
+
+
+def test_boundary_points_lie_on_each_components_sigma_boundary(model: GraspModel) -> None:
+    m = GraspModel(model.n_components_, sigma=0.5, random_state=0).fit(cylinder_grasps())
+    q = m.boundary_points(7, np.random.default_rng(3))
+    assert q.shape == (7 * m.n_components_, 9)
+    d = m.mahalanobis(q).reshape(m.n_components_, 7, m.n_components_)
+    for k in range(m.n_components_):  # component by component, at 0.5 σ of their own
+        np.testing.assert_allclose(d[k, :, k], 0.5, rtol=1e-9)
+
+
+def test_a_pruned_model_plans_only_with_the_kept_components(model: GraspModel) -> None:
+    keep = np.zeros(model.n_components_, dtype=bool)
+    keep[[0, 2]] = True
+    small = model.pruned(keep)
+    assert small.n_components_ == 2 and small.sigma == model.sigma
+    np.testing.assert_allclose(small.gmm_.weights_.sum(), 1.0)
+    Q = random_queries(50, 4)
+    np.testing.assert_allclose(small.mahalanobis(Q), model.mahalanobis(Q)[:, keep], rtol=1e-9)
+    plans = small.plan_batch(Q)
+    assert set(plans.component.tolist()) <= {0, 1}
+    with pytest.raises(ParameterError, match="keep"):
+        model.pruned(np.zeros(model.n_components_, dtype=bool))

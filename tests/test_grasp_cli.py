@@ -154,3 +154,25 @@ def test_bench_plans_and_executes_and_prints_the_table_3_1_row(models: Models,
     assert "cut-off 0.25 σ" in text.stdout and "guarded approach of 3 cm" in text.stdout
     bad = call_cli("bench", "grasp", "--model", str(models.cylinder), "--sigma", "0")
     assert bad.returncode == 2 and "--sigma: 0 is outside (0, 10]" in bad.stderr
+
+
+def test_bench_of_a_compound_object_gives_the_table_3_2_row_in_the_same_fields(
+        models: Models) -> None:
+    res = call_cli("bench", "grasp", "--object", str(models.compound), "--primitives",
+                   str(models.primitives), "--queries", "12", "--no-lift", "--json")
+    assert res.returncode == 0, res.stderr
+    row = json.loads(res.stdout)
+    single = call_cli("bench", "grasp", "--model", str(models.cylinder), "--queries", "3",
+                      "--no-lift", "--json")
+    assert set(json.loads(single.stdout)) <= set(row)  # every field of a Table 3.1 row
+    assert row["queries"] == 12 and row["object"] == str(models.compound)
+    assert 0 < row["components_kept"] <= row["components"]
+    assert 0.0 <= row["force_closure_rate"] <= 1.0 and row["feasible_rate"] is not None
+    text = call_cli("bench", "grasp", "--object", str(models.compound), "--primitives",
+                    str(models.primitives), "--queries", "4", "--no-lift")
+    assert text.returncode == 0 and "Number of training data          —" in text.stdout
+    alone = call_cli("bench", "grasp", "--object", str(models.compound))
+    assert alone.returncode == 2 and "--primitives" in last_line(alone.stderr)
+    missing = call_cli("bench", "grasp", "--object", str(models.compound), "--primitives",
+                       str(models.root / "nowhere"), "--queries", "2")
+    assert missing.returncode == 2 and "no model for primitive" in last_line(missing.stderr)

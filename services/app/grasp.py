@@ -350,10 +350,9 @@ def _bench_compound(req: BenchGraspRequest, store: ModelStore, config: Any) -> d
     if req.sigma is not None:
         planner = copy.copy(planner)
         planner.sigma_ = np.full(planner.n_components_, req.sigma)
-    try:
-        spec = compound_spec(Path(req.object_path))
-    except ValueError as exc:
-        raise ParameterError(f"{req.object_path}: {exc}") from None
+    # the primitives are the folder's models, whatever their names (parsed above already)
+    spec = compound_spec(json.loads(Path(req.object_path).read_text()),
+                         names={p.name for p in planner.primitives_})
     row = bench_plans(spec, planner, req.queries, seed=req.seed, jobs=max(1, req.jobs),
                       lift=req.lift, config=config)
     row.update(object=str(req.object_path), primitives=str(req.primitives),
