@@ -117,6 +117,12 @@ class CompoundGraspModel(Estimator):
     hand_candidates : int
         How many of the nearest feasible projections are tested at the hand's points per
         query (0: none; the component trim alone).
+    finger_points_m : (spreads (S,), flexions (L,), points (S, L, F, m, 3)), optional
+        Points on each of the F fingers at a grid of spreads and flexions, palm frame, m
+        (``GraspWorld.finger_points_m``). With them the trim also follows the fingers'
+        closing: at each component's mean, the θ its model predicts there (GMR) says how far
+        each finger closes; the finger's points at every flexion of the grid it passes, at
+        the nearest spread, must stay outside the other primitives too.
 
     Attributes
     ----------
@@ -138,12 +144,13 @@ class CompoundGraspModel(Estimator):
 
     def __init__(self, *, sigma: float | None = None, feasibility_threshold: float = 0.5,
                  gain: float = SIGMOID_GAIN, hand_points_m: Any = None,
-                 hand_candidates: int = 0) -> None:
+                 hand_candidates: int = 0, finger_points_m: Any = None) -> None:
         self.sigma = sigma
         self.feasibility_threshold = feasibility_threshold
         self.gain = gain
         self.hand_points_m = hand_points_m
         self.hand_candidates = hand_candidates
+        self.finger_points_m = finger_points_m
 
     def fit(self, primitives: Sequence[Primitive],
             models: Mapping[str, GraspModel]) -> CompoundGraspModel:
@@ -190,9 +197,35 @@ class CompoundGraspModel(Estimator):
         self.kept_ = np.ones(self.n_components_, dtype=bool)
         if self._hand is not None:
             self.kept_ = self._hand_clear_around_means()
+        if self.finger_points_m is not None:
+            self.kept_ &= self._fingers_clear()
             if not self.kept_.any():  # nothing left to plan with: keep the thesis' test
                 self.kept_[:] = True
         return self
+
+    def _fingers_clear(self) -> np.ndarray:
+        """(K,) whether each component's fingers, closing at its mean as far as its GMR θ
+        says, stay outside the other primitives."""
+        try:
+            spreads, flexes, pts = (np.asarray(v, dtype=float) for v in self.finger_points_m)
+        except (TypeError, ValueError):
+            raise ParameterError("finger_points_m: expected (spreads, flexions, points)") \
+                from None
+        if pts.ndim != 5 or pts.shape[:2] != (len(spreads), len(flexes)) or pts.shape[4] != 3:
+            raise ParameterError(f"finger_points_m: points of shape (spreads, flexions, "
+                                 f"fingers, m, 3) expected, found {pts.shape}")
+        means = self._qc.means
+        out = np.ones(len(means), dtype=bool)
+        for k, (mu, owner) in enumerate(zip(means, self.owner_, strict=True)):
+            theta = self.gmms_[owner].predict(mu[None])[0]
+            a = int(np.argmin(np.abs(spreads - theta[0])))
+            chunks = [pts[a, : max(1, int(np.searchsorted(flexes, theta[1 + i], "right"))), i]
+                      for i in range(min(pts.shape[2], len(theta) - 1))]
+            local = np.concatenate([c.reshape(-1, 3) for c in chunks])
+            world = mu[:3] + local @ o6_to_matrix(mu[3:]).T
+            own = self.trim(world)[:, owner]
+            out[k] = bool(own.min() > self.feasibility_threshold)
+        return out
 
     def _hand_clear_around_means(self) -> np.ndarray:
         """(K,) whether the hand clears the other primitives at each component's mean and

@@ -295,3 +295,18 @@ def test_the_hand_trim_drops_the_components_whose_hand_reaches_a_neighbour(
     # planning never picks a trimmed component where a kept one is feasible
     plans = trimmed.plan_batch(random_queries(200, 11))
     assert trimmed.kept_[plans.component[plans.feasible]].all()
+
+
+def test_finger_points_trim_tests_the_fingers_where_they_close(
+        models: dict[str, GraspModel]) -> None:
+    hand = _hand_box()
+    # one spread, one flexion, one "finger" that is the whole hand box: the trim is then
+    # exactly whether the hand box at each component's mean clears the other primitive
+    fingers = (np.zeros(1), np.full(1, -0.35), hand[None, None, None])
+    model = CompoundGraspModel(finger_points_m=fingers).fit(parse_compound(doc()), models)
+    worst = np.array([model.primitives_[1 - o].r(m[:3] + hand @ o6_to_matrix(m[3:]).T).min()
+                      for m, o in zip(model._qc.means, model.owner_, strict=True)])
+    np.testing.assert_array_equal(model.kept_, worst > 1)
+    with pytest.raises(ValueError, match="finger_points_m"):
+        CompoundGraspModel(finger_points_m=(np.zeros(2), np.zeros(1), hand[None, None, None])
+                           ).fit(parse_compound(doc()), models)

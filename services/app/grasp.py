@@ -152,13 +152,15 @@ def combine(doc: Any, models: dict[str, Any], where: str = "object") -> Any:
 
 
 @functools.cache
-def hand_points() -> np.ndarray:
-    """Points on the open hand (palm frame, m) for the combined models' hand trim: where the
-    hand is must stay outside the primitives it does not grasp (thesis §3.6)."""
+def hand_points() -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Points on the open hand (palm frame, m), and on the fingers over a grid of spreads and
+    flexions, for the combined models' hand trim: where the hand is and where its fingers
+    sweep must stay outside the primitives it does not grasp (thesis §3.6)."""
     from services.sim.grasp.world import GraspWorld
 
+    spreads, flexes = np.linspace(-0.52, 0.785, 7), np.linspace(-0.35, 2.0, 12)
     with GraspWorld() as world:
-        return world.hand_points_m()
+        return world.hand_points_m(), (spreads, flexes, world.finger_points_m(spreads, flexes))
 
 
 def _combined(prims: list[Any], models: dict[str, Any], where: str) -> Any:
@@ -168,8 +170,9 @@ def _combined(prims: list[Any], models: dict[str, Any], where: str) -> Any:
     missing = sorted(names - set(models))
     if missing:
         raise ParameterError(f"{where}: no grasp model for primitive {missing[0]!r}")
-    return CompoundGraspModel(hand_points_m=hand_points()).fit(prims,
-                                                               {n: models[n] for n in names})
+    hand, fingers = hand_points()
+    return CompoundGraspModel(hand_points_m=hand, finger_points_m=fingers).fit(
+        prims, {n: models[n] for n in names})
 
 
 def compound_planner(object_path: Path, primitives: Path,

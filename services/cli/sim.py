@@ -16,7 +16,9 @@ def register(sub: Any) -> None:
     g = kind.add_parser(
         "grasps", help="generate force-closure grasps of an object in pybullet (§3.2.1)",
         description="Hand poses on a lattice around the object, palm towards its centre, "
-                    "random spread and small perturbations; the fingers close until contact; "
+                    "finger directions fixed by the lattice, a random spread and small "
+                    "perturbations; the open hand's fingers are splayed and close until "
+                    "contact; "
                     "a grasp is kept when it is not in collision and force-closure "
                     "(Ferrari–Canny ε > 0, friction cones linearised).")
     what = g.add_mutually_exclusive_group(required=True)

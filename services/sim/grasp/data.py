@@ -2,9 +2,13 @@
 
 A lattice of hand positions surrounds the object: directions on a Fibonacci sphere, and along
 each direction a few shells at given gaps between the palm face and the object surface (the
-surface found by a ray towards the centre). Every palm normal points at the object centre; each
-candidate gets a random roll about it and a random finger spread, then small random
-perturbations of position and tilt so the candidates cover the space continuously. Each is tried
+surface found by a ray towards the centre). Every palm normal points at the object centre and
+the fingers' direction about it is fixed by the lattice (the thesis' Fig. 3-3, "the short
+arrows represent the fixed finger directions"); each candidate gets a random finger spread,
+then small random perturbations of position, tilt and roll so the candidates cover the space
+continuously. (A uniformly random roll instead spreads each approach's grasps round a circle
+of orientations that a Gaussian covers badly: on the cylinder, K = 40 planned 64 % force
+closure from such data against 87 % from the lattice's.) Each is tried
 with :meth:`GraspWorld.try_grasp`; candidates in collision are dropped and only force-closure
 grasps (Ferrari–Canny ε > 0, :mod:`learning.grasp_quality`) are kept, as h (hand position in the
 object frame, m), the hand quaternion (wxyz), θ (spread, 3 flexions, rad) and ε.

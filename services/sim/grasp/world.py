@@ -388,6 +388,30 @@ class GraspWorld:
         self._park()
         return np.unique(np.round(np.concatenate(out), 6), axis=0)
 
+    def finger_points_m(self, spreads_rad: np.ndarray, flexes_rad: np.ndarray) -> np.ndarray:
+        """Points on each finger's links (the same 1 cm grid as :meth:`hand_points_m`) at
+        every spread and flexion, palm frame, m: (spreads, flexes, 3 fingers, m, 3). Where
+        the fingers sweep while they close, for the combined models' hand trim."""
+        c, h = self.client, self.hand
+        out = np.zeros((len(spreads_rad), len(flexes_rad), len(FINGERS)), dtype=object)
+        for a, spread in enumerate(spreads_rad):
+            for b, flex in enumerate(flexes_rad):
+                self._place(np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), float(spread),
+                            np.full(3, float(flex)))
+                for i, links in enumerate(self._finger_links):
+                    pts = []
+                    for link in links:
+                        frame = p.getLinkState(h, link, physicsClientId=c)[:2]
+                        for shape in p.getCollisionShapeData(h, link, physicsClientId=c):
+                            pos, orn = p.multiplyTransforms(frame[0], frame[1], shape[5],
+                                                            shape[6])
+                            rot = np.array(p.getMatrixFromQuaternion(orn)).reshape(3, 3)
+                            pts.append(_shape_points(shape[2], shape[3]) @ rot.T
+                                       + np.asarray(pos))
+                    out[a, b, i] = np.concatenate(pts)
+        self._park()
+        return np.array(out.tolist(), dtype=float)
+
     def in_collision(self) -> bool:
         """Whether the hand, as placed, penetrates the object deeper than the tolerance."""
         pts = p.getClosestPoints(self.hand, self.object, 0.0, physicsClientId=self.client)
