@@ -3,9 +3,12 @@
 Fits the thesis' three modules (Table 4.2 clusters, simulated trials 1–3 of seed 0; each
 forward and inverse model sized by a BIC scan, as the trainer does), then replays held-out
 cycles (seed 1) through ``MosaicController.step`` for ``--steps`` steps, and through the same
-step computed with gmr 2.0.3 (``to_probability_density`` for Eq. 4.4's forward likelihoods,
+step computed with gmr 2.0.3 (``to_probability_density`` of the forward models' marginals:
+over (Δs_t, s_{t−1}, τ_{t−1}) for Eq. 4.4's likelihoods, and over (Δs_t, s_{t−1}) beside it
+for the turn test's ln p(τ_{t−1} | Δs_t, s_{t−1}),
 ``predict`` for each inverse model's GMR, the same low-pass) for ``--baseline-steps`` steps.
-Prints the scan times, steps/s for both, the ratio, and how far their commands differ.
+Prints the scan times, steps/s for both, the ratio, and how far their commands, their
+responsibilities and their turn statistics differ.
 Target: ≥ 10,000 steps/s, 100 × the 100 Hz control rate.
 
     python -m bench.controller_step [--steps 20000] [--baseline-steps 300] [--thesis-sizes]
@@ -43,28 +46,38 @@ class GmrMosaic:
     def __init__(self, modules: list[Module], alpha: float) -> None:
         import gmr
 
-        def as_gmr(model: Any) -> Any:
+        def as_gmr(model: Any, dims: list[int] | None = None) -> Any:
             priors, means, covs = model.physical_parameters()
+            if dims is not None:  # a marginal: the same components over fewer dimensions
+                means, covs = means[:, dims], covs[:, dims][:, :, dims]
             return gmr.GMM(len(priors), priors=priors, means=means, covariances=covs)
 
-        self.forward = [as_gmr(m.forward) for m in modules]
+        self.motion_torque = [as_gmr(m.forward, [0, 1, 2]) for m in modules]
+        self.motion = [as_gmr(m.forward, [0, 1]) for m in modules]
         self.inverse = [as_gmr(m.inverse) for m in modules]
+        self.turn_floors = np.array([np.quantile(m.torque_train_ll, 0.001) for m in modules])
         self.alpha = alpha
         self.lam: np.ndarray | None = None
+        self.shortfall: list[float] = []
 
     def reset(self) -> None:
         self.lam = None
+        self.shortfall = []
 
     def step(self, s_t: float, s_prev: float, a_prev: np.ndarray,
-             s_target: float) -> tuple[np.ndarray, np.ndarray]:
-        eta = np.array([[s_t, s_prev, a_prev[0], a_prev[1]]])
-        p = np.array([g.to_probability_density(eta)[0] for g in self.forward])
+             s_target: float) -> tuple[np.ndarray, np.ndarray, float]:
+        eta = np.array([[s_t - s_prev, s_prev, a_prev[0], a_prev[1]]])  # FORWARD_COLUMNS
+        # the forward densities with the grip marginalised out, as the controller weighs them
+        p = np.array([g.to_probability_density(eta[:, :3])[0] for g in self.motion_torque])
         raw = p / p.sum()  # Eq. 4.4 as written, in linear densities
         lam = raw if self.lam is None else self.lam + self.alpha * (raw - self.lam)
         self.lam = lam / lam.sum()
+        torque_ll = np.log([a / b.to_probability_density(eta[:, :2])[0]
+                            for a, b in zip(p, self.motion, strict=True)])
+        self.shortfall.append(float((self.turn_floors - torque_ll).min()))
         x = np.array([[s_t, s_target, a_prev[0], a_prev[1]]])
         acts = np.array([g.predict([0, 1, 2, 3], x)[0] for g in self.inverse])
-        return self.lam @ acts, self.lam
+        return self.lam @ acts, self.lam, float(np.mean(self.shortfall))
 
 
 def step_inputs(cycles: list[np.ndarray], n: int) -> list[tuple[bool, float, float,
@@ -137,11 +150,11 @@ def run(n_steps: int, n_baseline: int, thesis_sizes: bool = False) -> dict[str, 
         if first:
             ctl.reset()
         st = ctl.step(s_t, s_prev, a_prev, s_target)
-        ours_out.append((st.action, st.responsibilities))
-    a_diff = max(float(np.max(np.abs(o[0] - b[0]))) for o, b in zip(ours_out, base_out,
-                                                                      strict=True))
-    l_diff = max(float(np.max(np.abs(o[1] - b[1]))) for o, b in zip(ours_out, base_out,
-                                                                      strict=True))
+        ours_out.append((st.action, st.responsibilities, ctl.turn_shortfall_nats))
+    pairs = list(zip(ours_out, base_out, strict=True))
+    a_diff = max(float(np.max(np.abs(o[0] - b[0]))) for o, b in pairs)
+    l_diff = max(float(np.max(np.abs(o[1] - b[1]))) for o, b in pairs)
+    t_diff = max(abs(o[2] - b[2]) for o, b in pairs)
     ours_rate, gmr_rate = n_steps / ours_s, n_baseline / gmr_s
     return {
         "sizes": "thesis" if thesis_sizes else "bic", "fits": fits, "fit_total_s": fit_total_s,
@@ -151,6 +164,7 @@ def run(n_steps: int, n_baseline: int, thesis_sizes: bool = False) -> dict[str, 
         "baseline_steps": n_baseline, "gmr_steps_per_s": gmr_rate,
         "gmr_us_per_step": 1e6 / gmr_rate, "ratio": ours_rate / gmr_rate,
         "max_action_diff": a_diff, "max_responsibility_diff": l_diff,
+        "max_turn_statistic_diff": t_diff,
         "target_steps_per_s": TARGET_STEPS_PER_S, "pass": ours_rate >= TARGET_STEPS_PER_S,
     }
 
@@ -188,7 +202,8 @@ def main() -> None:
     print(f"gmr:  {r['gmr_steps_per_s']:,.0f} steps/s ({r['gmr_us_per_step']:.0f} µs/step, "
           f"{r['baseline_steps']} steps)")
     print(f"ratio ours / gmr: {r['ratio']:.0f}x; max |Δ action| {r['max_action_diff']:.1e}, "
-          f"max |Δ λ| {r['max_responsibility_diff']:.1e}")
+          f"max |Δ λ| {r['max_responsibility_diff']:.1e}, max |Δ turn statistic| "
+          f"{r['max_turn_statistic_diff']:.1e} nats")
 
 
 def _cv(best: int | None, agrees: bool | None) -> str:

@@ -12,7 +12,10 @@ setups × 3 trials are simulated (seed 0), aligned and trained on first (not tim
 
 ``--seeds 1,2,3,4,5`` instead trains one model per dataset seed (the defaults each time) and
 runs the modular model on b1, b4 loose, b4 tight, b5 and b6 with each: the seed × bottle
-table of which opened, and whether cluster 3 leads on b1 and cluster 2 on b4.
+table of which opened, and whether cluster 3 leads on b1 and cluster 2 on b4. Two more
+columns are caps no demonstration had, which the controller should stop on as outside what
+it learnt: b1 glued (ten times its friction) and b1 with no thread (no friction), run in this
+process (``pbdlab run bottle`` has no option for them).
 
     python -m bench.run_bottles [--model DIR] [--json OUT]
     python -m bench.run_bottles --seeds 1,2,3,4,5 [--json OUT]
@@ -72,12 +75,42 @@ def train_default(out: Path, seed: int = 0) -> None:
 
 
 SEED_RUNS = (("b1", False), ("b4", False), ("b4", True), ("b5", False), ("b6", False))
+UNLEARNT = (("glued", 10.0), ("no thread", 0.0))  # b1 with its friction scaled
+
+
+def run_unlearnt(model: Path, friction_scale: float) -> dict[str, Any]:
+    """The modular model on b1 with its thread friction scaled, in this process."""
+    from services.controller.bottle import RunConfig, run_bottle
+    from services.controller.bottle_run import _import_pybullet_quietly
+    from services.trainer.bottle import load_bottle_model
+
+    _import_pybullet_quietly()
+    from services.sim.bottle.world import BottleWorld, WorldConfig
+
+    loaded = load_bottle_model(model)
+    t0 = time.perf_counter()
+    with BottleWorld(WorldConfig("b1", friction_scale=friction_scale)) as world:
+        result = run_bottle(world, loaded.fresh(), RunConfig.of(loaded), bottle="b1")
+    return {**result.to_json(), "model": "MOSAIC", "friction_scale": friction_scale,
+            "wall_s": time.perf_counter() - t0}
+
+
+def _cell(r: dict[str, Any]) -> str:
+    """``open 4c c3``: the outcome, the cycles, the module dominant in most cycles (``c3=c2``
+    when two lead in as many)."""
+    if "error" in r:
+        return "FAILED"
+    counts = Counter(m for m in r["dominant_modules"] if m).most_common()
+    lead = "=".join(f"c{m.removeprefix('cluster')}" for m, n in counts if n == counts[0][1])
+    return (f"{'open' if r['opened'] else 'OUTSIDE' if r['outside'] else 'shut'}"
+            f" {r['cycles']}c" + (f" {lead}" if lead else ""))
 
 
 def across_seeds(seeds: list[int], root: Path) -> list[dict[str, Any]]:
     """One model per dataset seed, the modular model on every bottle; prints the table."""
     results = []
     names = [b + (" tight" if t else " loose" if b == "b4" else "") for b, t in SEED_RUNS]
+    names += [f"b1 {n}" for n, _ in UNLEARNT]
     print(f"{'seed':>4}  " + "  ".join(f"{n:>12}" for n in names))
     for seed in seeds:
         model = root / f"model-{seed}"
@@ -86,17 +119,14 @@ def across_seeds(seeds: list[int], root: Path) -> list[dict[str, Any]]:
         for bottle, tight in SEED_RUNS:
             r = {**run_one(model, bottle, False, tight=tight), "seed": seed, "tight": tight}
             results.append(r)
-            if "error" in r:
-                cell = "FAILED"
-            else:
-                lead = Counter(r["dominant_modules"]).most_common(1)
-                cell = (f"{'open' if r['opened'] else 'OUTSIDE' if r['outside'] else 'shut'}"
-                        f" {r['cycles']}c" + (f" c{lead[0][0].removeprefix('cluster')}"
-                                              if lead else ""))
-            row.append(f"{cell:>12}")
+            row.append(f"{_cell(r):>12}")
+        for _, scale in UNLEARNT:
+            r = {**run_unlearnt(model, scale), "seed": seed}
+            results.append(r)
+            row.append(f"{_cell(r):>12}")
         print(f"{seed:4d}  " + "  ".join(row), flush=True)
     print("(open/shut/OUTSIDE: cap off, not off, stopped outside what it learnt; Nc: cycles; "
-          "cK: the module dominant in most cycles)")
+          "cK: the module dominant in most cycles; glued: 10× b1's friction, no thread: none)")
     return results
 
 
@@ -109,11 +139,14 @@ def main() -> None:
                     help="train one model per dataset seed and run every bottle with each")
     args = ap.parse_args()
     if args.seeds is not None:
+        t0 = time.perf_counter()
         with tempfile.TemporaryDirectory(prefix="pbdlab-run-bench-") as tmp:
             runs = across_seeds([int(s) for s in args.seeds.split(",")], Path(tmp))
+        print(f"wall time, training included: {time.perf_counter() - t0:.0f} s")
         if args.json is not None:
             args.json.write_text(json.dumps({"runs": runs}, indent=1))
         return
+    t_start = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="pbdlab-run-bench-") as tmp:
         model = args.model
         if model is None:
@@ -141,6 +174,7 @@ def main() -> None:
               if r["model"] == "MOSAIC" and r["bottle"] in EXPECTED and "error" not in r]
     for line in checks:
         print(line)
+    print(f"wall time, training included: {time.perf_counter() - t_start:.0f} s")
     if args.json is not None:
         args.json.write_text(json.dumps({"runs": results, "expectations": checks}, indent=1))
         print(f"wrote {args.json}")

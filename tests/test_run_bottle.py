@@ -46,24 +46,82 @@ def test_loose_b4_opens_with_the_module_of_cluster_2_dominant(
     assert result.peak_torque == pytest.approx(1.5, abs=0.1)  # kinetic + re-stuck honey
 
 
-def test_one_gmm_baseline_stops_on_the_glass_bottle_it_cannot_explain(
+def test_tight_b4_opens_past_every_demonstrated_seal(trained_mosaic: TrainedMosaic) -> None:
+    # The session model's b4c3 demonstrations broke their seals at 3.2–3.5 N·m; the robot's
+    # b4 holds until 3.5. The modules push as far as their demonstrations held a stuck cap,
+    # the compensation integrates the lag past that.
+    result = run_request(_request(trained_mosaic, "b4", tight=True))
+    assert result.opened and not result.outside
+    assert result.cycles[0].dominant == "cluster1" and result.cycles[0].ended == "turned"
+    assert _most(result.dominant_modules) == "cluster2"
+    assert 3.4 < result.peak_torque < 3.7  # a reading at 100 Hz of a seal that broke at 3.5
+
+
+def _alternation_nm(world: BottleWorld, ctl: Any, cfg: RunConfig) -> tuple[Any, float]:
+    """A run and the 90th percentile of |τ_t − (τ_{t−1} + τ_{t+1}) / 2| over the first turn's
+    torque commands, N·m: a 50 Hz alternation of the command."""
+    commands: list[float] = []
+
+    def on_tick(_t: float, _r: Any, command: tuple[float, float], *_: Any) -> None:
+        commands.append(command[0])
+
+    result = run_bottle(world, ctl, cfg, bottle=world.config.bottle, on_tick=on_tick)
+    c = np.asarray(commands[:result.cycles[0].ticks])
+    return result, float(np.quantile(np.abs(c[1:-1] - 0.5 * (c[:-2] + c[2:])), 0.9))
+
+
+def test_the_commands_follow_the_cap_without_a_50_hz_alternation(
         trained_mosaic: TrainedMosaic) -> None:
-    modular = run_request(_request(trained_mosaic, "b6"))
-    single = run_request(_request(trained_mosaic, "b6", single=True))
-    assert modular.opened and not modular.outside
-    assert single.outside and not single.opened
-    assert single.module_names == ["single"]
-
-
-def test_a_glued_cap_is_never_reported_open(trained_mosaic: TrainedMosaic) -> None:
+    # With a_{t-1} taken from the reading before last (the command of two ticks ago), even and
+    # odd ticks were two loops with nothing coupling them: this model's one-GMM baseline
+    # chattered on b6 (0.45 N·m a tick, median) until it was outside, and its modules opened
+    # the tight b4 only through the swing of that chatter.
     model = load_bottle_model(trained_mosaic.model)
-    cfg = RunConfig.of(model, min_cycles=1, max_cycles=2, max_turn_s=2.0)
-    with BottleWorld(WorldConfig("b1", friction_scale=10.0)) as world:
-        result = run_bottle(world, model.fresh(), cfg, bottle="b1")
-    assert not result.opened
-    # it pushes until the turn times out, or stops when what it feels leaves what it learnt
-    assert result.cycles and all(c.ended in ("timeout", "outside") for c in result.cycles)
-    assert all(c.cap_turned_rad < 0.05 for c in result.cycles)
+    cfg = RunConfig.of(model, max_cycles=4)
+    for bottle, single in (("b6", True), ("b4", False)):
+        with BottleWorld(WorldConfig(bottle)) as world:
+            result, alternation = _alternation_nm(world, model.fresh(single=single), cfg)
+        assert result.opened and not result.outside
+        assert alternation < 0.05
+
+
+def _run_b1(trained_mosaic: TrainedMosaic, **world: float) -> Any:
+    """The shared model's run on b1 in a world changed by ``world`` (WorldConfig fields)."""
+    model = load_bottle_model(trained_mosaic.model)
+    with BottleWorld(WorldConfig("b1", **world)) as w:  # type: ignore[arg-type]
+        return run_bottle(w, model.fresh(), RunConfig.of(model), bottle="b1")
+
+
+def test_a_glued_cap_is_outside_what_it_learnt(trained_mosaic: TrainedMosaic) -> None:
+    # Ten times b1's friction (6.5 N·m to break): the modules push as far as any
+    # demonstration held a stuck cap, the compensation its whole 1 N·m more, the hand's limit
+    # (4.5 N·m) bounds it, and the cap has not moved.
+    result = _run_b1(trained_mosaic, friction_scale=10.0)
+    assert result.outside and not result.opened
+    (cycle,) = result.cycles
+    assert cycle.ended == "outside" and abs(cycle.cap_turned_rad) < 0.01
+    assert cycle.peak_torque_nm > 4.4 and cycle.ticks < 500  # before the turn's 6 s
+
+
+def test_a_cap_without_a_thread_is_outside_what_it_learnt(
+        trained_mosaic: TrainedMosaic) -> None:
+    # No friction: the cap spins with the torque the hand feels near zero, unlike any
+    # demonstration, where turning took the thread's friction. Before this stop the robot
+    # spun it 2 rad a turn and reported it open after two turns.
+    result = _run_b1(trained_mosaic, friction_scale=0.0)
+    assert result.outside and not result.opened
+    (cycle,) = result.cycles
+    assert cycle.ended == "outside" and cycle.ticks <= 30 and cycle.cap_turned_rad < 0.6
+    assert cycle.peak_torque_nm < 0.1
+
+
+def test_a_cap_whose_thread_comes_undone_early_is_lifted_not_reported_outside(
+        trained_mosaic: TrainedMosaic) -> None:
+    # A thread of 2.1 rad comes undone early in the second turn; the cap then spins freely,
+    # as one without a thread does, and the controller stops. LIFTCAP tells the two apart.
+    result = _run_b1(trained_mosaic, thread_rad=2.1)
+    assert result.opened and not result.outside
+    assert len(result.cycles) < 4 and result.cycles[-1].ended == "outside"
 
 
 def test_cli_prints_json_records_the_run_and_writes_rerun(trained_mosaic: TrainedMosaic,

@@ -192,12 +192,20 @@ def cycle_modules(controller: Any, cycles: Sequence[np.ndarray]) -> tuple[list[s
     responsibility is its normalised forward likelihood). Over a whole cycle of independent
     ticks with equal priors, the module with the largest posterior is the one with the
     largest summed forward log-likelihood, Σ_t ln p(η_t | Ω_F^k): Eq. 4.4 taken over the
-    cycle, unfiltered. Returns (names (n,), loglik (n, K)).
+    cycle, unfiltered, in each module's own layout and as the controller weighs it (a model
+    fitted on the angle's increments: the grip marginalised out). Returns (names (n,),
+    loglik (n, K)).
     """
-    from learning.mosaic import forward_rows
+    from learning.mosaic import task_log_likelihood
+
+    def loglik(m: Any, cycle: np.ndarray) -> float:
+        rows = m.forward_rows(cycle)
+        ll = (task_log_likelihood(m.forward, rows) if m.forward_increments
+              else m.forward.log_likelihood(rows))
+        return float(np.mean(ll))
 
     modules = controller.modules_
-    ll = np.array([[float(np.mean(m.forward.log_likelihood(forward_rows(c)))) for m in modules]
+    ll = np.array([[loglik(m, c) for m in modules]
                    for c in cycles]).reshape(len(cycles), len(modules))
     names = [modules[int(k)].name for k in np.argmax(ll, axis=1)] if len(cycles) else []
     return names, ll

@@ -9,8 +9,15 @@ displacement (the task is time independent, §4.2.2: the same displacement asks 
 motion however long it took to get there), adds the compensational torque and sends it.
 The turn ends when s reaches the demonstrations' median turn per cycle (or after
 ``max_turn_s``); after four cycles, and after each one from then on,
-the robot tries to lift the cap (LIFTCAP). When every forward likelihood vanishes the
-controller stops: the task is not one it learnt (§4.2.3, footnote).
+the robot tries to lift the cap (LIFTCAP). When the modules say the task is not one they
+learnt the controller stops (§4.2.3, footnote).
+
+The previous action a_{t−1} the modules are given is the one just taken, as this tick's
+sensors measured it: a command sent at tick t−1 acts until tick t and is what the F/T sensor
+and the fingertips read then. (Taking the reading of tick t−1 instead, which measured the
+command of tick t−2, splits the loop into two chains, even and odd ticks, that each
+integrate on their own: nothing couples them, and on some models they drifted apart into a
+50 Hz chatter that diverged until the task looked outside.)
 
 Compensational torque (§4.3.4): the modules command the torque the demonstrator put on the
 cap, and a human hand moves the cap at its own pace with exactly the friction torque; a
@@ -18,8 +25,16 @@ torque-controlled wrist given that torque only keeps the cap at whatever speed i
 the hand's own give slows it down until it stalls. Once the cap turns (past
 ``moving_rad``), the command therefore adds a torque proportional to how far the wrist's
 rate lags behind v(s) (``lag_gain_nms``, capped at ``max_compensation_nm``); faster than
-v(s) it adds nothing, and breaking the seal is left to the modules. So that the extra torque
-does not slip, the grip rises with it by the demonstrator's own grip-to-torque ratio.
+v(s) it adds nothing. Before that the cap is held by its seal, and the compensation
+integrates the lag instead (``stall_gain_nm_per_rad`` per rad the cap falls behind v(s)):
+the modules push up to the largest torque their demonstrations held a stuck cap with, and a
+seal a little tighter than any demonstrated needs a little more. Should that integral reach
+``max_compensation_nm`` with the cap still unmoved, the cap needs more than the modules and
+the compensation together: the task is outside what was learnt and the controller stops.
+So that the extra torque does not slip, the grip rises with it by the demonstrator's own
+grip-to-torque ratio, and the grip is never below the lowest grip-to-torque ratio any
+demonstration used (``min_grip_per_torque``): where an inverse model extrapolates past its
+cluster's torques, its grip can fall short of what holds the torque and the pads slip.
 """
 
 from __future__ import annotations
@@ -48,8 +63,10 @@ class RunConfig:
     max_turn_s: float = 6.0
     rate_hz: float = 100.0
     lag_gain_nms: float = 0.2  # compensational torque per rad/s below the demonstrated rate
+    stall_gain_nm_per_rad: float = 1.0  # before the cap turns: N·m per rad it lags behind v(s)
     max_compensation_nm: float = 1.0
-    moving_rad: float = 0.02  # past this the cap is turning (the seal is the modules' job)
+    moving_rad: float = 0.02  # past this the cap is turning (before it, the seal holds it)
+    min_grip_per_torque: float = 0.0  # N per N·m: the grip is never less than this × torque
     max_torque_nm: float = 4.5  # the hand's limits: what it may ever be told to do
     max_grip_n: float = 100.0
 
@@ -57,8 +74,9 @@ class RunConfig:
     def of(cls, model: Any, **overrides: Any) -> RunConfig:
         """The run configuration a trained bottle model (``services.trainer.bottle``) gives:
         its turn, demonstrated rate and grip coupling; ``overrides`` for the other fields."""
-        return cls(turn_rad=model.turn_rad, rate_by_s_rad_s=model.rate_by_s_rad_s,
-                   grip_per_torque=model.grip_per_torque, **overrides)
+        return cls(**{"turn_rad": model.turn_rad, "rate_by_s_rad_s": model.rate_by_s_rad_s,
+                      "grip_per_torque": model.grip_per_torque,
+                      "min_grip_per_torque": model.min_grip_per_torque, **overrides})
 
     def rate_rad_s(self, s_rad: float) -> float:
         """The demonstrated turning rate at displacement ``s_rad`` (0 past the turn)."""
@@ -169,38 +187,62 @@ class Stepper(Protocol):
 
 class TurnStepper:
     """The state of one turning controller: the MOSAIC filter, the previous tick, the desired
-    motion v(s) and the hand's limits; a tick in, a command out (the body of TURNING())."""
+    motion v(s), the compensation and the hand's limits; a tick in, a command out (the body
+    of TURNING())."""
 
     def __init__(self, ctl: MosaicController, cfg: RunConfig) -> None:
         self.ctl, self.cfg = ctl, cfg
         self.names = tuple(ctl.names_)
-        self._prev: tuple[float, np.ndarray] | None = None
+        self._start()
 
     def begin(self) -> None:
         self.ctl.reset()
-        self._prev = None
+        self._start()
+
+    def _start(self) -> None:
+        self._prev_s: float | None = None
+        self._grip_added = 0.0  # N the last command added to the modules' grip
+        self._stall = 0.0  # N·m the compensation has integrated while the seal held
+        self._outside = False
 
     def step(self, displacement_rad: float, torque_nm: float, grip_n: float) -> Tick:
         cfg, s_t = self.cfg, float(displacement_rad)
         # the first tick of a turn takes what it measures as the previous tick too
-        s_prev, a_prev = self._prev or (s_t, np.array([torque_nm, grip_n], dtype=float))
+        s_prev = s_t if self._prev_s is None else self._prev_s
+        # a_{t-1}: the action just taken, as this tick's sensors felt it. The modules see the
+        # grip their own command produced: what the compensation added is taken off, or it
+        # would be fed back and added again every tick.
+        a_prev = np.array([torque_nm, grip_n - self._grip_added], dtype=float)
         rate = cfg.rate_rad_s(max(s_t, 0.0))
         step = self.ctl.step(s_t, s_prev, a_prev, s_t + rate / cfg.rate_hz)
-        if step.outside:
+        comp = self._compensation(s_t, s_prev, rate)
+        if step.outside or self._outside:
+            self._outside = True
             return Tick((0.0, 0.0), step.responsibilities, True)
         tau, grip = float(step.action[0]), float(step.action[1])
-        comp = 0.0
-        if s_t > cfg.moving_rad:  # compensational torque: the lag behind the demonstrated rate
-            omega = (s_t - s_prev) * cfg.rate_hz
-            comp = min(max(cfg.lag_gain_nms * (rate - omega), 0.0), cfg.max_compensation_nm)
         # Inverse models that take a_{t-1} keep raising the command while the cap does not
         # move (the demonstrator's "push harder"); the hand's limits bound that.
-        command = (min(tau + comp, cfg.max_torque_nm),
-                   min(max(grip + cfg.grip_per_torque * comp, 0.0), cfg.max_grip_n))
-        # The modules see the grip their own command produced: the compensation's share is
-        # taken off, or it would be fed back and added again every tick.
-        self._prev = (s_t, np.array([torque_nm, grip_n - cfg.grip_per_torque * comp]))
+        torque = min(tau + comp, cfg.max_torque_nm)
+        added = cfg.grip_per_torque * comp
+        command = (torque, min(max(grip + added, cfg.min_grip_per_torque * torque, 0.0),
+                               cfg.max_grip_n))
+        self._prev_s, self._grip_added = s_t, added
         return Tick(command, step.responsibilities, False)
+
+    def _compensation(self, s_t: float, s_prev: float, rate: float) -> float:
+        """The compensational torque, N·m, for the wrist's lag behind v(s) (see the module's
+        docstring); latches the stop when the seal outlasts the whole compensation."""
+        cfg = self.cfg
+        lag = rate - (s_t - s_prev) * cfg.rate_hz  # rad/s behind the demonstrated rate
+        top = cfg.max_compensation_nm
+        if s_t > cfg.moving_rad:  # turning: proportional to the lag
+            self._stall = 0.0
+            return min(max(cfg.lag_gain_nms * lag, 0.0), top)
+        self._stall = min(max(self._stall + cfg.stall_gain_nm_per_rad * lag / cfg.rate_hz, 0.0),
+                          top)
+        if self._stall >= top:
+            self._outside = True
+        return self._stall
 
 
 # on_tick(t_s, reading, command (τ, F), responsibilities, dominant index, mode)
@@ -251,10 +293,13 @@ def run_bottle(world: Any, ctl: MosaicController | Stepper, cfg: RunConfig, *,
                on_cycle: Callable[[CycleResult], None] | None = None) -> RunResult:
     """Algorithm 2: four reach–turn–release cycles, then more until the cap lifts.
 
-    ``world`` is a :class:`services.sim.robot_world.BottleWorld` (or a hardware driver with
+    ``world`` is a :class:`services.sim.bottle.world.BottleWorld` (or a hardware driver with
     the same reach/step/release/lift contract). Stops early when the controller says the
-    task is outside what it learnt, or after ``cfg.max_cycles``. ``ctl`` is a fitted
-    controller (run here) or a :class:`Stepper` (e.g. a session of the HTTP service).
+    task is outside what it learnt, or after ``cfg.max_cycles``. Before it reports a stop as
+    outside, the robot tries LIFTCAP once: a cap that spins freely because its thread has
+    just come undone feels like one with no thread, and only the lift tells them apart.
+    ``ctl`` is a fitted controller (run here) or a :class:`Stepper` (e.g. a session of the
+    HTTP service).
     """
     stepper = TurnStepper(ctl, cfg) if isinstance(ctl, MosaicController) else ctl
     trace = RunTrace()
@@ -266,7 +311,8 @@ def run_bottle(world: Any, ctl: MosaicController | Stepper, cfg: RunConfig, *,
         if on_cycle is not None:
             on_cycle(result)
         if result.ended == "outside":
-            outside = True
+            opened = world.lift()
+            outside = not opened
             break
         if k >= cfg.min_cycles and world.lift():
             opened = True

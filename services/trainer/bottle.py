@@ -12,7 +12,7 @@ highest mean peak torque of its cycles (b4c3's phase I in Table 4.2), the last t
 The model folder holds ``manifest.json`` + ``arrays.npz`` (:mod:`services.trainer.artifact`;
 ``mosaic.*`` the modular controller, ``single.*`` the baseline, ``task.*`` what the robot
 needs of the task: turn per cycle, turning rate, the rate by displacement, the
-grip-to-torque ratio) and ``report/``: ``report.json``
+grip-to-torque ratio and the lowest one used) and ``report/``: ``report.json``
 (``clusters``, ``threshold`` and how it was derived), ``table_4_2.md``, ``heatmap.png``
 (Fig. 4-10's order) and ``bic.png`` (Fig. 4-12).
 """
@@ -83,6 +83,7 @@ class BottleModel:
     turn_rad: float
     grip_per_torque: float
     rate_by_s_rad_s: np.ndarray
+    min_grip_per_torque: float = 0.0  # 0 for a model saved before it was kept
 
     def fresh(self, *, single: bool = False) -> MosaicController:
         """The chosen controller with its filter state reset."""
@@ -128,11 +129,21 @@ def _rate_by_displacement(cycles: list[Cycle], turn_rad: float, bins: int = 40) 
     return np.interp(np.arange(bins), np.flatnonzero(good), out[good])
 
 
+def _grip_ratios(cycles: list[Cycle]) -> np.ndarray:
+    """Grip-to-torque ratios, N per N·m, of the ticks above half each cycle's peak torque."""
+    return np.concatenate([c.data[m, 2] / c.data[m, 1] for c in cycles
+                           if (m := c.data[:, 1] > 0.5 * c.data[:, 1].max()).any()])
+
+
 def _grip_per_torque(cycles: list[Cycle]) -> float:
     """Median grip-to-torque ratio, N per N·m, over the ticks above half each cycle's peak."""
-    ratios = [c.data[m, 2] / c.data[m, 1] for c in cycles
-              if (m := c.data[:, 1] > 0.5 * c.data[:, 1].max()).any()]
-    return float(np.median(np.concatenate(ratios)))
+    return float(np.median(_grip_ratios(cycles)))
+
+
+def _min_grip_per_torque(cycles: list[Cycle]) -> float:
+    """The lowest grip-to-torque ratio, N per N·m, any demonstration turned with (ticks
+    above half each cycle's peak torque): the robot never grips with less."""
+    return float(np.min(_grip_ratios(cycles)))
 
 
 def _fit_job(args: tuple[list[np.ndarray], str, int | None, int, float, bool]) -> Module:
@@ -269,7 +280,8 @@ def fit_bottle(data: Dataset, cfg: TrainConfig | None = None, *,
         "normalisation": {"dims": ["s_rad", "torque_nm", "grip_n"], "mean": mean.tolist(),
                           "std": std.tolist()},
         "task": {"turn_rad": turn_rad, "turn_rate_rad_s": rate,
-                 "grip_per_torque_n_per_nm": _grip_per_torque(cycles)},
+                 "grip_per_torque_n_per_nm": _grip_per_torque(cycles),
+                 "min_grip_per_torque_n_per_nm": _min_grip_per_torque(cycles)},
         "n_cycles": len(cycles),
         "timings_s": times,
     }
@@ -279,6 +291,7 @@ def fit_bottle(data: Dataset, cfg: TrainConfig | None = None, *,
                    "task.turn_rate_rad_s": np.asarray(rate),
                    "task.rate_by_s_rad_s": _rate_by_displacement(cycles, turn_rad),
                    "task.grip_per_torque": np.asarray(_grip_per_torque(cycles)),
+                   "task.min_grip_per_torque": np.asarray(_min_grip_per_torque(cycles)),
                    "dtw.distance": dist,
                    "dtw.labels": np.asarray([f"{c.label}/t{c.trial}" for c in cycles])})
     curves = [(n, mod.forward_selection.candidates.tolist(),
@@ -321,7 +334,8 @@ def load_bottle_model(folder: Path) -> BottleModel:
         rate = float(art.arrays["task.turn_rate_rad_s"])
         grip_ratio = float(art.arrays["task.grip_per_torque"])
         rate_by_s = np.asarray(art.arrays["task.rate_by_s_rad_s"], dtype=float)
+        min_grip_ratio = float(art.arrays.get("task.min_grip_per_torque", 0.0))
     except (KeyError, ValueError) as exc:
         raise ArtifactError(f"{Path(folder) / 'arrays.npz'}: {exc}") from None
     return BottleModel(Path(folder), art.manifest, controller, single, rate, turn_rad,
-                       grip_ratio, rate_by_s)
+                       grip_ratio, rate_by_s, min_grip_ratio)
