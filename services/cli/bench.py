@@ -27,7 +27,9 @@ def register(sub: Any) -> None:
                     "orientation (§3.3), plans each in closed form, executes each in pybullet "
                     "(fingers close until contact), and prints the row of Table 3.1: training "
                     "size, components, force-closure found, training and result quality, "
-                    "planning time; plus the lift test (10 cm, held 1 s).")
+                    "planning time; plus the lift test (10 cm, held 1 s). With --object and "
+                    "--primitives, the same for a compound object planned with its "
+                    "primitives' models combined, no retraining (a row of Table 3.2).")
     what = b.add_mutually_exclusive_group(required=True)
     what.add_argument("--model", type=Path, help="grasp model folder (a row of Table 3.1)")
     what.add_argument("--object", type=Path, metavar="COMPOUND.json",

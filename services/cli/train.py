@@ -40,8 +40,10 @@ def register(sub: Any) -> None:
         "grasp", help="grasp skill: the grasp GMM of one object from generated grasps (ch. 3)",
         description="A GMM over (hand position, 6-D orientation, finger joints); the number "
                     "of Gaussians and the cut-off are chosen by planning success: each "
-                    "candidate plans 200 random starting poses, executed in the grasp world "
-                    "(--select bic: Gaussians by BIC, cut-off 1); writes a model folder.")
+                    "candidate's Gaussians are checked in the grasp world on their cut-off "
+                    "boundary (10 grasps each; fewer than 8 force-closure drops one), then "
+                    "it plans 200 random starting poses, each executed (--select bic: "
+                    "Gaussians by BIC, cut-off 1); writes a model folder.")
     t.add_argument("--data", type=Path, required=True, help="grasp dataset (pbdlab sim grasps)")
     t.add_argument("--out", type=Path, required=True, help="model folder to write")
     t.add_argument("--components", type=number(1, 1000, integer=True), default=None,
