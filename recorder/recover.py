@@ -47,8 +47,28 @@ def iter_records(path: Path, report: RecoverReport) -> Iterator[object]:
         raise NotARecordingError(f"cannot read {path}: {exc.strerror or exc}") from exc
 
 
+_MAGIC = b"\x89MCAP0\r\n"
+
+
+def _not_mcap(src: Path, report: RecoverReport, exc: BaseException) -> NotARecordingError:
+    """The one-line refusal of a file that does not start as an MCAP file, with why."""
+    try:
+        with open(src, "rb") as f:
+            head = f.read(len(_MAGIC))
+    except OSError:
+        head = b""
+    if not head:
+        why = "the file is empty"
+    elif head != _MAGIC[:len(head)] or len(head) < len(_MAGIC):
+        why = f"it does not start with the MCAP magic; its first bytes are {head!r}"
+    else:
+        why = report.reason or str(exc) or type(exc).__name__
+    return NotARecordingError(f"{src} is not an MCAP file: {why}")
+
+
 def recover(src: Path, dst: Path) -> RecoverReport:
-    """Rewrite what ``src`` holds into a readable, indexed ``dst``."""
+    """Rewrite what ``src`` holds into a readable, indexed ``dst``: the source's profile, each
+    schema and channel once (a finished file repeats them in its summary section)."""
     report = RecoverReport(str(src))
     schema_ids: dict[int, int] = {}
     channel_ids: dict[int, int] = {}
@@ -56,17 +76,18 @@ def recover(src: Path, dst: Path) -> RecoverReport:
     records = iter_records(src, report)
     try:
         first = next(records)
-    except (StopIteration, McapError) as exc:
-        raise NotARecordingError(f"{src} is not an MCAP file ({exc or 'empty'})") from exc
+    except NotARecordingError:
+        raise
     except Exception as exc:  # noqa: BLE001 - bad magic surfaces as various errors
-        raise NotARecordingError(f"{src} is not an MCAP file ({exc})") from exc
+        raise _not_mcap(src, report, exc) from exc
     with open(dst, "wb") as out:
         writer = Writer(out, compression=CompressionType.ZSTD)
-        writer.start(profile=getattr(first, "profile", "") or "pbdlab-raw",
-                     library="pbdlab recover")
+        writer.start(profile=getattr(first, "profile", ""), library="pbdlab recover")
         for rec in records:
             if isinstance(rec, Schema):
-                schema_ids[rec.id] = writer.register_schema(rec.name, rec.encoding, rec.data)
+                if rec.id not in schema_ids:
+                    schema_ids[rec.id] = writer.register_schema(rec.name, rec.encoding,
+                                                                rec.data)
             elif isinstance(rec, Channel) and rec.id not in channel_ids:
                 channel_ids[rec.id] = writer.register_channel(
                     rec.topic, rec.message_encoding, schema_ids.get(rec.schema_id, 0),
