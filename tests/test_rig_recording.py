@@ -206,3 +206,30 @@ def test_a_box_session_is_played_by_the_kinect_process_alone(
     assert "not watched by ft" in ft.communicate(timeout=30)[1]
     with pytest.raises(RigError, match="watched only by kinect"):
         run_rig(peer, RigConfig(setup="box_big", devices=("ft",)))
+
+
+def test_a_device_that_never_finishes_still_ends_the_session_naming_it(hub, peer, tmp_path):
+    # An ft process that announced itself alive and then hung (its liveliness token stays,
+    # no DONE comes): the rig gives up, and its STOP still ends `record --until-stop`.
+    out = tmp_path / "hung.mcap"
+    token = peer.liveliness().declare_token("pbd/bench1/@alive/ft")
+    try:
+        # the duration only bounds the test if the STOP never comes (the bug: it hung)
+        cap = Capture(hub, CaptureConfig(out=out, until_stop=True, duration_s=120))
+        cap.start()
+        cfg = RigConfig(setup=SETUP, trial=TRIAL, seed=SEED, speed=0,
+                        devices=("mocap", "tactile", "kinect"), external=("ft",),
+                        wait_subscribers_s=10, device_timeout_s=1.0)
+        with pytest.raises(RigError, match="ft did not finish"):
+            run_rig(peer, cfg)
+        final = cap.wait()
+        cap.close()
+        assert final.elapsed_s < 120  # ended by the STOP
+    finally:
+        token.undeclare()
+    events = [schemas.SessionEvent.FromString(m.data)
+              for m in _messages(out)["pbd/bench1/session"]]
+    stop = events[-1]
+    assert stop.kind == schemas.SessionEvent.STOP and "ft did not finish" in stop.note
+    assert sum(stop.published.values()) > 0  # what the local devices published
+    assert final.missing() == {}  # and all of it was filed

@@ -3,7 +3,9 @@
 Every process derives the same world from (setup, trial, seed) and anchors it to the START
 event's ``anchor_unix_ns``, so devices in separate processes, on separate hosts, publish the
 streams of one demonstration. The rig coordinator waits for each device's DEVICE_DONE before
-it announces STOP with the number of samples published per key.
+it announces STOP with the number of samples published per key. A device that never finishes
+still gets the session ended: the STOP goes out with what was published and a note naming
+the device, so a recorder waiting for it (``record --until-stop``) finishes its file.
 """
 
 from __future__ import annotations
@@ -213,7 +215,16 @@ def run_rig(session: zenoh.Session, cfg: RigConfig,
             announcer.send(plan.event(schemas.SessionEvent.STOP, 0, note="interrupted"))
             return RigResult(plan, published, time.monotonic() - t_start)
         budget = cfg.device_timeout_s + (demo.duration_s / cfg.speed if cfg.speed > 0 else 0)
-        published.update(_wait_done(done, plan, cfg.external, budget))
+        try:
+            _wait_done(done, plan, cfg.external, budget, published)
+        except RigError as exc:
+            # The session still ends for its recorders (a `record --until-stop` would wait
+            # for ever), with what was published and which device failed.
+            if marker is not None:
+                marker.cancel()
+            announcer.send(plan.event(schemas.SessionEvent.STOP, 0, published=published,
+                                      note=f"failed: {exc}"))
+            raise
         if marker is not None:
             marker.join()
         session_key = f"pbd/{rig}/session"
@@ -282,8 +293,10 @@ def _route_events(
 
 
 def _wait_done(done: queue.Queue[schemas.SessionEvent], plan: SessionPlan,
-               external: Sequence[str], timeout_s: float) -> dict[str, int]:
-    waiting, published = set(external), {}
+               external: Sequence[str], timeout_s: float, published: dict[str, int]) -> None:
+    """Wait for every external device's DONE of ``plan``, adding what each published to
+    ``published`` as it arrives (kept when another device never finishes)."""
+    waiting = set(external)
     deadline = time.monotonic() + timeout_s
     while waiting:
         try:
@@ -295,7 +308,6 @@ def _wait_done(done: queue.Queue[schemas.SessionEvent], plan: SessionPlan,
             waiting.discard(ev.device)
             if ev.device in external:
                 published.update(ev.published)
-    return published
 
 
 def _wait_tokens(session: zenoh.Session, rig: str, names: Sequence[str], timeout_s: float,
