@@ -137,6 +137,7 @@ class CompoundPlanner:
     planner: Any  # CompoundGraspModel
     object_path: Path
     primitives: int
+    doc: dict[str, Any] = field(default_factory=dict)  # the object file, parsed
 
 
 def combine(doc: Any, models: dict[str, Any], where: str = "object") -> Any:
@@ -182,7 +183,8 @@ def compound_planner(object_path: Path, primitives: Path,
     from learning.superquadric import parse_compound
 
     try:
-        prims = parse_compound(json.loads(Path(object_path).read_text()))
+        doc = json.loads(Path(object_path).read_text())
+        prims = parse_compound(doc)
     except OSError as exc:
         raise ParameterError(f"{object_path}: {exc.strerror or exc}") from None
     except ValueError as exc:
@@ -195,7 +197,7 @@ def compound_planner(object_path: Path, primitives: Path,
                                  f"pbdlab train grasp)")
         models[name] = store.load(folder, "grasp").model
     return CompoundPlanner(_combined(prims, models, str(object_path)), Path(object_path),
-                           len(prims))
+                           len(prims), doc)
 
 
 @dataclass(frozen=True)
@@ -353,9 +355,8 @@ def _bench_compound(req: BenchGraspRequest, store: ModelStore, config: Any) -> d
     if req.sigma is not None:
         planner = copy.copy(planner)
         planner.sigma_ = np.full(planner.n_components_, req.sigma)
-    # the primitives are the folder's models, whatever their names (parsed above already)
-    spec = compound_spec(json.loads(Path(req.object_path).read_text()),
-                         names={p.name for p in planner.primitives_})
+    # the primitives are the folder's models, whatever their names
+    spec = compound_spec(built.doc, names={p.name for p in planner.primitives_})
     row = bench_plans(spec, planner, req.queries, seed=req.seed, jobs=max(1, req.jobs),
                       lift=req.lift, config=config)
     row.update(object=str(req.object_path), primitives=str(req.primitives),

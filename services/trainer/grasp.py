@@ -172,10 +172,11 @@ def _select_by_planning(ds: GraspDataset, components: tuple[int, ...],
     from services.sim.grasp.execute import query_poses
 
     X = ds.features()
-    ks = sorted({k for k in components if k * _MIN_PER_COMPONENT <= len(X)}) \
-        or [max(1, len(X) // _MIN_PER_COMPONENT)]
     if len(components) == 1:  # asked for: the fit says if it cannot be
         ks = list(components)
+    else:
+        ks = sorted({k for k in components if k * _MIN_PER_COMPONENT <= len(X)}) \
+            or [max(1, len(X) // _MIN_PER_COMPONENT)]
     rng = np.random.default_rng([seed, _VALIDATION_STREAM])
     Q = query_poses(ds.spec, queries, rng)
     candidates: list[GraspModel] = []

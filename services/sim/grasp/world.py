@@ -360,31 +360,37 @@ class GraspWorld:
                                     forces=[10.0] * 3, physicsClientId=c)
         return states
 
+    def _link_points(self, link: int) -> np.ndarray:
+        """Points on link ``link``'s collision shapes (-1: the palm) as the hand is placed,
+        world frame (the palm frame when the hand is at the origin), m."""
+        c, h = self.client, self.hand
+        frame = (p.getBasePositionAndOrientation(h, physicsClientId=c) if link < 0
+                 else p.getLinkState(h, link, physicsClientId=c)[:2])
+        out = [np.zeros((0, 3))]
+        for shape in p.getCollisionShapeData(h, link, physicsClientId=c):
+            if shape[2] == p.GEOM_MESH:  # the palm's cylinder, loaded as a hull:
+                lo, hi = (np.asarray(v) for v in p.getAABB(h, link, physicsClientId=c))
+                out.append(_cylinder_points(0.5 * (hi[0] - lo[0]), hi[2] - lo[2])
+                           + 0.5 * (lo + hi))
+                continue
+            pos, orn = p.multiplyTransforms(frame[0], frame[1], shape[5], shape[6])
+            rot = np.array(p.getMatrixFromQuaternion(orn)).reshape(3, 3)
+            out.append(_shape_points(shape[2], shape[3]) @ rot.T + np.asarray(pos))
+        return np.concatenate(out)
+
+    def _place_open_at_origin(self, spread: float, flex: float) -> None:
+        self._place(np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), spread, np.full(3, flex))
+
     def hand_points_m(self, spreads_rad: tuple[float, ...] = (0.0, 0.4, 0.785)) -> np.ndarray:
         """Points on the open hand's collision shapes, in the palm frame, m: a 1 cm grid on
         every face of the fingers' boxes and the palm's cylinder, the 6 poles of a pad; for
         each spread. Where the open hand is, for the compound model's neighbour
         test (:class:`learning.compound_grasp.CompoundGraspModel`)."""
-        c, h = self.client, self.hand
         out = []
         for spread in spreads_rad:
-            self._place(np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), spread,
-                        np.full(3, self.config.open_flex_rad))
-            for link in range(-1, p.getNumJoints(h, physicsClientId=c)):
-                if link < 0:
-                    frame = p.getBasePositionAndOrientation(h, physicsClientId=c)
-                else:
-                    frame = p.getLinkState(h, link, physicsClientId=c)[:2]
-                for shape in p.getCollisionShapeData(h, link, physicsClientId=c):
-                    if shape[2] == p.GEOM_MESH:  # the palm's cylinder, loaded as a hull:
-                        lo, hi = (np.asarray(v) for v in p.getAABB(h, link, physicsClientId=c))
-                        out.append(_cylinder_points(0.5 * (hi[0] - lo[0]), hi[2] - lo[2])
-                                   + 0.5 * (lo + hi))  # the hand is at the origin
-                        continue
-                    local = _shape_points(shape[2], shape[3])
-                    pos, orn = p.multiplyTransforms(frame[0], frame[1], shape[5], shape[6])
-                    rot = np.array(p.getMatrixFromQuaternion(orn)).reshape(3, 3)
-                    out.append(local @ rot.T + np.asarray(pos))
+            self._place_open_at_origin(spread, self.config.open_flex_rad)
+            out += [self._link_points(link)
+                    for link in range(-1, p.getNumJoints(self.hand, physicsClientId=self.client))]
         self._park()
         return np.unique(np.round(np.concatenate(out), 6), axis=0)
 
@@ -392,25 +398,15 @@ class GraspWorld:
         """Points on each finger's links (the same 1 cm grid as :meth:`hand_points_m`) at
         every spread and flexion, palm frame, m: (spreads, flexes, 3 fingers, m, 3). Where
         the fingers sweep while they close, for the combined models' hand trim."""
-        c, h = self.client, self.hand
-        out = np.zeros((len(spreads_rad), len(flexes_rad), len(FINGERS)), dtype=object)
-        for a, spread in enumerate(spreads_rad):
-            for b, flex in enumerate(flexes_rad):
-                self._place(np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), float(spread),
-                            np.full(3, float(flex)))
-                for i, links in enumerate(self._finger_links):
-                    pts = []
-                    for link in links:
-                        frame = p.getLinkState(h, link, physicsClientId=c)[:2]
-                        for shape in p.getCollisionShapeData(h, link, physicsClientId=c):
-                            pos, orn = p.multiplyTransforms(frame[0], frame[1], shape[5],
-                                                            shape[6])
-                            rot = np.array(p.getMatrixFromQuaternion(orn)).reshape(3, 3)
-                            pts.append(_shape_points(shape[2], shape[3]) @ rot.T
-                                       + np.asarray(pos))
-                    out[a, b, i] = np.concatenate(pts)
+        out = []
+        for spread in spreads_rad:
+            for flex in flexes_rad:
+                self._place_open_at_origin(float(spread), float(flex))
+                out.append([np.concatenate([self._link_points(link) for link in links])
+                            for links in self._finger_links])
         self._park()
-        return np.array(out.tolist(), dtype=float)
+        return np.array(out, dtype=float).reshape(len(spreads_rad), len(flexes_rad),
+                                                  len(FINGERS), -1, 3)
 
     def in_collision(self) -> bool:
         """Whether the hand, as placed, penetrates the object deeper than the tolerance."""
