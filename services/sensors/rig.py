@@ -10,6 +10,7 @@ the device, so a recorder waiting for it (``record --until-stop``) finishes its 
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import queue
 import threading
@@ -222,6 +223,9 @@ def run_rig(session: zenoh.Session, cfg: RigConfig,
             # for ever), with what was published and which device failed.
             if marker is not None:
                 marker.cancel()
+            # as at a normal end, what was published is filed before the STOP goes out
+            with contextlib.suppress(RigError):
+                _await_recorders(session, baseline, published, cfg.delivery_timeout_s)
             announcer.send(plan.event(schemas.SessionEvent.STOP, 0, published=published,
                                       note=f"failed: {exc}"))
             raise
