@@ -22,7 +22,14 @@ from google.protobuf.message import DecodeError
 
 import schemas
 from recorder.errors import RecordingError
-from recorder.raw import Channel, RawWriter, StreamStats, metadata_json, open_output
+from recorder.raw import (
+    Channel,
+    RawWriter,
+    StreamStats,
+    device_record_name,
+    metadata_json,
+    open_output,
+)
 
 INFO_TIMEOUT_S = 2.0
 RECORDER_KEY = "pbd/@recorder"  # + "/<zenoh id>": each recorder's status queryable
@@ -89,6 +96,8 @@ class CaptureStatus:
     quarantined: int
     streams: list[StreamStats]
     expected: dict[str, int] = field(default_factory=dict)
+    sessions: list[dict[str, object]] = field(default_factory=list)
+    liveliness: dict[str, list[dict[str, int | None]]] = field(default_factory=dict)
 
     @property
     def gaps(self) -> int:
@@ -110,7 +119,10 @@ class Capture:
         self._stop = threading.Event()
         self._stop_seen_at: float | None = None
         self._expected: dict[str, int] = {}
-        self._device_info: dict[str, dict[str, object]] = {}
+        # per (rig, session id, anchor): what its START and STOP said, in the order started
+        self._sessions: dict[tuple[str, str, int], dict[str, object]] = {}
+        self._device_info: dict[tuple[str, str], dict[str, object]] = {}
+        self._alive = _Liveliness()
         self._last_channel: dict[str, tuple[zenoh.Encoding, Channel]] = {}
         self._error: RecordingError | None = None
         self._last_receive = time.monotonic()
@@ -149,6 +161,8 @@ class Capture:
         self._status_key = f"{RECORDER_KEY}/{self.session.info.zid()}"
         self._status_q = self.session.declare_queryable(self._status_key, self._on_status_query)
         self._sub = self.session.declare_subscriber(self.cfg.keys, on_sample)
+        self._alive_sub = self.session.liveliness().declare_subscriber(
+            "pbd/*/@alive/*", self._alive.on_token, history=True)
         self._t0 = time.monotonic()
 
     def _on_status_query(self, query: zenoh.Query) -> None:
@@ -190,6 +204,7 @@ class Capture:
         if self._sub is not None:
             self._sub.undeclare()
             self._status_q.undeclare()
+            self._alive_sub.undeclare()
             self._sub = None
         self._stop.set()
         if self._thread is not None:
@@ -221,6 +236,8 @@ class Capture:
             quarantined=w.quarantined if w else 0,
             streams=list(w.streams) if w else [],
             expected=dict(self._expected),
+            sessions=[dict(v) for v in self._sessions.values()],
+            liveliness=self._alive.events(),
         )
 
     # -- writer thread -------------------------------------------------------------------
@@ -279,18 +296,34 @@ class Capture:
         except DecodeError:
             return  # already quarantined by the writer
         assert self._writer is not None
+        ident = (ev.rig, ev.session_id, ev.anchor_unix_ns)
         if ev.kind == schemas.SessionEvent.START:
+            self._sessions[ident] = {"rig": ev.rig, "session_id": ev.session_id,
+                                     "anchor_unix_ns": ev.anchor_unix_ns, "stopped": False}
             self._writer.add_metadata("session", metadata_json(_session_fields(ev)))
             info = self._query(f"{key.rsplit('/', 1)[0]}/@info/session")
             truth = (info or {}).get("sim_ground_truth")
             if isinstance(truth, dict):
                 self._writer.add_metadata("sim_ground_truth", metadata_json(truth))
         elif ev.kind == schemas.SessionEvent.STOP:
-            self._expected = dict(ev.published)
+            # Per session: several rigs into one recorder, or one rig's sessions in turn,
+            # each announce their own counts; keys are per rig, a rig's sessions add up.
+            for k, n in ev.published.items():
+                self._expected[k] = self._expected.get(k, 0) + n
+            entry = self._sessions.setdefault(ident, {
+                "rig": ev.rig, "session_id": ev.session_id,
+                "anchor_unix_ns": ev.anchor_unix_ns, "start_missed": True})
+            entry.update(stopped=True, published=dict(ev.published))
+            if ev.note:
+                entry["note"] = ev.note
             self._stop_seen_at = time.monotonic()
 
     def _stop_drained(self, now: float) -> bool:
+        """Every session this recorder saw start has stopped, and what their STOPs announced
+        is in the file (or nothing came for ``stop_grace_s``)."""
         if self._stop_seen_at is None or self._queue:
+            return False
+        if not all(s.get("stopped") for s in self._sessions.values()):
             return False
         st = self.status()
         if self._expected and not st.missing():
@@ -302,12 +335,14 @@ class Capture:
         if len(parts) != 4 or parts[0] != "pbd":
             return {}
         _, rig, device, stream = parts
-        if device not in self._device_info:
+        if (rig, device) not in self._device_info:
             info = self._query(f"pbd/{rig}/@info/{device}") or {}
-            self._device_info[device] = info
+            self._device_info[rig, device] = info
             if info and self._writer is not None:
-                self._writer.add_metadata(f"device/{device}", metadata_json(info))
-        info = self._device_info[device]
+                first = all(r == rig for r, d in self._device_info if d == device)
+                self._writer.add_metadata(device_record_name(rig, device, first),
+                                          metadata_json(info))
+        info = self._device_info[rig, device]
         meta = {k: v for k, v in info.items() if k != "streams"}
         streams = info.get("streams")
         if isinstance(streams, dict):
@@ -336,6 +371,30 @@ class Capture:
 _SESSION_ENCODING = schemas.encoding_for(schemas.SessionEvent)
 
 
+class _Liveliness:
+    """When each device's liveliness token (``pbd/<rig>/@alive/<name>``) was lost and regained:
+    a process killed, a link cut, or a device's normal end (lost, never regained)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._events: dict[str, list[dict[str, int | None]]] = {}
+
+    def on_token(self, sample: zenoh.Sample) -> None:
+        key, now = str(sample.key_expr), time.time_ns()
+        with self._lock:
+            spans = self._events.setdefault(key, [])
+            if sample.kind == zenoh.SampleKind.DELETE:
+                spans.append({"lost_unix_ns": now, "regained_unix_ns": None})
+            elif spans and spans[-1]["regained_unix_ns"] is None:
+                spans[-1]["regained_unix_ns"] = now
+            if not spans:
+                del self._events[key]
+
+    def events(self) -> dict[str, list[dict[str, int | None]]]:
+        with self._lock:
+            return {k: [dict(e) for e in v] for k, v in self._events.items()}
+
+
 def _session_fields(ev: schemas.SessionEvent) -> dict[str, object]:
     return {
         "rig": ev.rig,
@@ -354,8 +413,29 @@ def _stats_metadata(st: CaptureStatus) -> dict[str, str]:
         "messages": st.messages,
         "quarantined": st.quarantined,
         "gaps": st.gaps,
-        "streams": [s.as_dict() for s in st.streams],
+        "streams": [_with_liveliness(s.as_dict(), st.liveliness) for s in st.streams],
         "expected": st.expected,
         "missing": st.missing(),
+        "sessions": st.sessions,
+        "liveliness": st.liveliness,
         "duration_s": round(st.elapsed_s, 3),
     })
+
+
+def _with_liveliness(stream: dict[str, object],
+                     liveliness: Mapping[str, list[dict[str, int | None]]]) -> dict[str, object]:
+    """A stream's missing spans, each with when its device's liveliness was lost and regained
+    when that happened inside the span (a killed or cut-off device, not a dropout)."""
+    parts = str(stream["key"]).split("/")
+    events = liveliness.get(f"pbd/{parts[1]}/@alive/{parts[2]}", []) if len(parts) == 4 else []
+    spans = stream.get("missing_spans")
+    if not events or not isinstance(spans, list):
+        return stream
+    for span in spans:
+        for ev in events:
+            lost = ev["lost_unix_ns"]
+            if lost is not None and span["after_unix_ns"] <= lost <= span["before_unix_ns"]:
+                span["liveliness_lost_unix_ns"] = lost
+                span["liveliness_regained_unix_ns"] = ev["regained_unix_ns"]
+                break
+    return stream

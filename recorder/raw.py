@@ -7,6 +7,7 @@ quarantine (docs/recorder.md says why).
 
 from __future__ import annotations
 
+import heapq
 import json
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -19,6 +20,7 @@ from recorder.errors import RecordingError
 from recorder.mcap_writer import McapWriter
 
 CHUNK_SIZE_BYTES = 256 * 1024
+MAX_SPANS = 64  # missing-sequence spans kept per stream: the longest ones
 QUARANTINE_PREFIX = "quarantine/"
 RAW_ENCODING = "application/octet-stream"
 PROFILE = "pbdlab-raw"
@@ -26,7 +28,13 @@ PROFILE = "pbdlab-raw"
 
 @dataclass
 class StreamStats:
-    """What one channel received: counts and sequence accounting."""
+    """What one channel received: counts and sequence accounting.
+
+    A missing span is a run of sequence numbers never seen (a device's dropout, a device
+    process restarted, a link cut): ``(first missing, last missing, log time of the sample
+    before it, log time of the sample after it)``. The :data:`MAX_SPANS` longest are kept,
+    so a long outage is always named however many single dropouts a stream has.
+    """
 
     key: str
     schema: str
@@ -36,17 +44,36 @@ class StreamStats:
     first_seq: int | None = None
     last_seq: int | None = None
     quarantined: int = 0
+    last_log_ns: int | None = None
+    _spans: list[tuple[int, int, int, int, int]] = field(default_factory=list, repr=False)
 
-    def account(self, seq: int) -> None:
-        """Count ``seq`` against the expected next sequence number."""
+    def account(self, seq: int, log_ns: int | None = None) -> None:
+        """Count ``seq`` (received at ``log_ns``) against the expected next sequence number."""
         if self.last_seq is None:
             self.first_seq = seq
         elif seq > self.last_seq + 1:
             self.gaps += seq - self.last_seq - 1
+            if log_ns is not None:
+                self._keep_span(self.last_seq + 1, seq - 1, self.last_log_ns or 0, log_ns)
         elif seq <= self.last_seq:
             self.out_of_order += 1
             return
         self.last_seq = seq
+        self.last_log_ns = log_ns
+
+    def _keep_span(self, first: int, last: int, after_ns: int, before_ns: int) -> None:
+        span = (last - first + 1, first, last, after_ns, before_ns)
+        if len(self._spans) < MAX_SPANS:
+            heapq.heappush(self._spans, span)
+        elif span > self._spans[0]:
+            heapq.heapreplace(self._spans, span)
+
+    @property
+    def missing_spans(self) -> list[dict[str, int]]:
+        """The longest missing spans kept, in sequence order."""
+        return [{"first_missing": first, "last_missing": last, "after_unix_ns": after,
+                 "before_unix_ns": before}
+                for _n, first, last, after, before in sorted(self._spans, key=lambda s: s[1])]
 
     def as_dict(self) -> dict[str, object]:
         return {
@@ -58,6 +85,7 @@ class StreamStats:
             "first_seq": self.first_seq,
             "last_seq": self.last_seq,
             "quarantined": self.quarantined,
+            "missing_spans": self.missing_spans,
         }
 
 
@@ -116,7 +144,7 @@ class RawWriter:
             if seq is None:
                 seq, stamp_ns = _seq_and_stamp(probe)
         if seq is not None:
-            ch.stats.account(seq)
+            ch.stats.account(seq, log_time_ns)
         ch.stats.messages += 1
         self.messages += 1
         publish = stamp_ns if stamp_ns is not None and stamp_ns >= 0 else log_time_ns
@@ -182,6 +210,20 @@ def _seq_and_stamp(msg: Message) -> tuple[int | None, int | None]:
 def metadata_json(values: Mapping[str, object]) -> dict[str, str]:
     """MCAP metadata is str→str: scalars as text, anything nested as JSON."""
     return {k: v if isinstance(v, str) else json.dumps(v) for k, v in values.items()}
+
+
+def device_record_name(rig: str, device: str, first: bool) -> str:
+    """The metadata record of a device's ``@info``: ``device/<device>`` for the first rig of
+    the file to have that device (a one-rig file's only), ``device/<rig>/<device>`` for
+    every other rig's."""
+    return f"device/{device}" if first else f"device/{rig}/{device}"
+
+
+def device_record(metadata: Mapping[str, Mapping[str, str]], rig: str,
+                  device: str) -> Mapping[str, str] | None:
+    """The ``@info`` record of ``rig``'s ``device`` in a file's metadata (see
+    :func:`device_record_name`), None when the file has none."""
+    return metadata.get(f"device/{rig}/{device}", metadata.get(f"device/{device}"))
 
 
 def open_output(path: str) -> IO[bytes]:

@@ -99,7 +99,7 @@ def recover(src: Path, dst: Path) -> RecoverReport:
                 st = stats[rec.channel_id]
                 st.messages += 1
                 if st.schema == "protobuf":  # raw and quarantine channels have no sequence
-                    st.account(rec.sequence)
+                    st.account(rec.sequence, rec.log_time)
                 report.messages += 1
             elif isinstance(rec, Metadata):
                 writer.add_metadata(rec.name, rec.metadata)

@@ -14,6 +14,7 @@ import numpy as np
 
 from recorder.alignment import AlignmentError, AlignParams
 from recorder.arrays import RecordingArrays
+from recorder.raw import device_record
 from recorder.taps import (
     Pulse,
     PulseSpec,
@@ -111,7 +112,7 @@ def channel_signals(rec: RecordingArrays) -> dict[str, TapSignal]:
         "kinect": rec.skeleton is not None,
     }
     expected = set(REQUIRED)
-    if "device/kinect" in rec.metadata:
+    if device_record(rec.metadata, rec.rig, "kinect") is not None:
         expected.add("kinect")
     missing = sorted(c for c in expected if not present[c])
     if missing:

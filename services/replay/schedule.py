@@ -31,6 +31,7 @@ from google.protobuf.message import DecodeError
 import schemas
 from learning.errors import ParameterError, PbdlabError
 from recorder.mcap_scan import Channel, McapScan, McapScanError, scan_mcap
+from recorder.raw import device_record
 
 __all__ = ["Recording", "ReplayConfig", "ReplayError", "Schedule", "Stream", "load",
            "schedule"]
@@ -478,8 +479,9 @@ def _queryables(rec: Recording, streams: list[Stream]) -> dict[str, dict[str, ob
         if parts[0] != "pbd" or len(parts) < 3:
             continue
         rig = parts[1]
-        if len(parts) == 4 and f"device/{parts[2]}" in meta:
-            out[f"pbd/{rig}/@info/{parts[2]}"] = _unflatten(meta[f"device/{parts[2]}"])
+        record = device_record(meta, rig, parts[2]) if len(parts) == 4 else None
+        if record is not None:
+            out[f"pbd/{rig}/@info/{parts[2]}"] = _unflatten(dict(record))
         if parts[2] == "session" and len(parts) == 3 and ("session" in meta
                                                           or "sim_ground_truth" in meta):
             reply: dict[str, object] = {"session_id": meta.get("session", {}).get("session_id",

@@ -11,7 +11,9 @@ the device, so a recorder waiting for it (``record --until-stop``) finishes its 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import functools
+import json
 import queue
 import threading
 import time
@@ -19,6 +21,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
 import zenoh
 from google.protobuf.message import DecodeError
 
@@ -82,13 +85,48 @@ def prepare_device(plan: SessionPlan, device: str) -> list[PreparedStream]:
     return prepare(device, s.t_s, s.seq, s.clock_ns, s.values, plan.anchor_unix_ns)
 
 
-def session_info(plan: SessionPlan) -> dict[str, object]:
-    """The session queryable's reply: what the START says plus the simulator's ground truth."""
+def session_info(plan: SessionPlan, running: bool = True) -> dict[str, object]:
+    """The session queryable's reply: what the START says (``start``, while the session
+    runs, so a device process started late or restarted can join it) plus the simulator's
+    ground truth."""
     demo = demonstration(plan.setup, plan.trial, plan.seed)
     truth = dict(demo.ground_truth())
     truth["devices"] = devices.ground_truth_devices(demo)
     truth["anchor_unix_ns"] = plan.anchor_unix_ns
-    return {"session_id": plan.session_id, "sim_ground_truth": truth}
+    out: dict[str, object] = {"session_id": plan.session_id, "sim_ground_truth": truth}
+    if running:
+        out["start"] = dataclasses.asdict(plan)
+    return out
+
+
+def session_in_progress(session: zenoh.Session, rig: str,
+                        timeout_s: float = 2.0) -> SessionPlan | None:
+    """The plan of the session ``rig`` is running now, from its session queryable; None when
+    it runs none (or no rig answers)."""
+    try:
+        for reply in session.get(f"pbd/{rig}/@info/session", timeout=timeout_s):
+            if reply.ok is None:
+                continue
+            start = json.loads(reply.ok.payload.to_bytes()).get("start")
+            if isinstance(start, dict):
+                return SessionPlan(**start)
+    except (zenoh.ZError, ValueError, TypeError, AttributeError):
+        return None
+    return None
+
+
+def remaining(streams: Sequence[PreparedStream], plan: SessionPlan,
+              from_unix_ns: int) -> list[PreparedStream]:
+    """The samples of ``streams`` still to come at ``from_unix_ns`` on ``plan``'s schedule:
+    what a device joining a session late publishes (the rest is a gap in the recording)."""
+    out = []
+    for st in streams:
+        due = plan.anchor_unix_ns + st.t_s * (1e9 / plan.speed)
+        keep = np.flatnonzero(due >= from_unix_ns)
+        out.append(dataclasses.replace(st, t_s=st.t_s[keep], seq=st.seq[keep],
+                                       stamp_ns=st.stamp_ns[keep],
+                                       payloads=[st.payloads[i] for i in keep.tolist()]))
+    return out
 
 
 @dataclass
@@ -115,9 +153,14 @@ def publish_device_session(
     *,
     wait_subscribers_s: float = 0.0,
     stop: threading.Event | None = None,
+    from_unix_ns: int | None = None,
 ) -> dict[str, int]:
-    """Play ``names`` devices of ``plan`` in this process; DEVICE_DONE for each. Counts per key."""
+    """Play ``names`` devices of ``plan`` in this process; DEVICE_DONE for each. Counts per key.
+
+    ``from_unix_ns``: join the session late, publishing only what is due from then on."""
     streams = [s for d in names for s in prepare_device(plan, d)]
+    if from_unix_ns is not None:
+        streams = remaining(streams, plan, from_unix_ns)
     pubs = [declare_publisher(session, s.key(plan.rig), s.cls) for s in streams]
     try:
         if wait_subscribers_s > 0 and not wait_matching(pubs, wait_subscribers_s):
@@ -185,9 +228,10 @@ def run_rig(session: zenoh.Session, cfg: RigConfig,
     done: queue.Queue[schemas.SessionEvent] = queue.Queue()
     sub = session.declare_subscriber(f"pbd/{rig}/session/**",
                                      _route_events({schemas.SessionEvent.DEVICE_DONE: done}))
-    plan_box: list[SessionPlan] = []
-    info_q = session.declare_queryable(f"pbd/{rig}/@info/session",
-                                       reply_json(lambda: session_info(plan_box[0])))
+    plan_box: list[SessionPlan] = []  # the plan once announced; emptied at STOP
+    info_q = session.declare_queryable(
+        f"pbd/{rig}/@info/session",
+        reply_json(lambda: session_info(plan_box[0]) if plan_box else {}))
     device_qs = [session.declare_queryable(f"pbd/{rig}/@info/{d}",
                                            reply_json(_static_info(d))) for d in cfg.devices]
     try:
@@ -213,6 +257,7 @@ def run_rig(session: zenoh.Session, cfg: RigConfig,
         if stop is not None and stop.is_set():
             if marker is not None:
                 marker.cancel()
+            plan_box.clear()
             announcer.send(plan.event(schemas.SessionEvent.STOP, 0, note="interrupted"))
             return RigResult(plan, published, time.monotonic() - t_start)
         budget = cfg.device_timeout_s + (demo.duration_s / cfg.speed if cfg.speed > 0 else 0)
@@ -226,6 +271,7 @@ def run_rig(session: zenoh.Session, cfg: RigConfig,
             # as at a normal end, what was published is filed before the STOP goes out
             with contextlib.suppress(RigError):
                 _await_recorders(session, baseline, published, cfg.delivery_timeout_s)
+            plan_box.clear()
             announcer.send(plan.event(schemas.SessionEvent.STOP, 0, published=published,
                                       note=f"failed: {exc}"))
             raise
@@ -237,6 +283,7 @@ def run_rig(session: zenoh.Session, cfg: RigConfig,
         # Zenoh buffers what a publisher put; STOP goes out only once every recorder that
         # was listening has filed every sample, so no process ends with data in flight.
         _await_recorders(session, baseline, {**published, **events}, cfg.delivery_timeout_s)
+        plan_box.clear()
         announcer.send(plan.event(schemas.SessionEvent.STOP, 0, published=published))
         events[session_key] += 1
         _await_recorders(session, baseline, events, cfg.delivery_timeout_s)
@@ -390,22 +437,36 @@ class DeviceNode:
         announcer = _Announcer(declare_publisher(self.session, f"{key}/session/{self.device}",
                                                  schemas.SessionEvent))
         played = 0
+        # A session already running (this process restarted, or started late) is joined
+        # where it stands: what was due before now stays a gap in the recording.
+        joining = session_in_progress(self.session, self.rig)
+        last: SessionPlan | None = None
         try:
             say(f"{self.device} ready on {key}")
             while not self.stop.is_set() and (sessions is None or played < sessions):
-                try:
-                    ev = starts.get(timeout=0.2)
-                except queue.Empty:
-                    continue
-                plan = SessionPlan.from_event(ev)
+                from_ns = None
+                if joining is not None:
+                    plan, joining, from_ns = joining, None, time.time_ns()
+                else:
+                    try:
+                        plan = SessionPlan.from_event(starts.get(timeout=0.2))
+                    except queue.Empty:
+                        continue
+                    if plan == last:
+                        continue  # the START of the session this process joined
+                last = plan
                 if self.device not in setup_devices(plan.setup):
                     say(f"{self.device}: {plan.session_id} is not watched by {self.device}; "
                         f"skipped")
                     continue
-                say(f"{self.device}: playing {plan.session_id}")
+                if from_ns is not None and plan.speed <= 0:
+                    say(f"{self.device}: {plan.session_id} runs as fast as possible and "
+                        f"has no schedule to join; skipped")
+                    continue
+                say(f"{self.device}: {'joining' if from_ns else 'playing'} {plan.session_id}")
                 publish_device_session(self.session, plan, [self.device], announcer,
                                        wait_subscribers_s=self.wait_subscribers_s,
-                                       stop=self.stop)
+                                       stop=self.stop, from_unix_ns=from_ns)
                 played += 1
                 # Leaving before the rig's STOP could drop samples still in zenoh's queues.
                 _wait_stop(stops, plan, STOP_WAIT_S)
