@@ -164,7 +164,7 @@ def test_a_replaced_model_is_a_new_version_after_reload(served: Served, tmp_path
         api = Client(http=http)
         before = api.model("sphere")["version"]
         res = call_cli("train", "grasp", "--data", str(served.data), "--out",
-                       str(models / "sphere"), "--components", "3")
+                       str(models / "sphere"), "--components", "3", "--sigma", "1")
         assert res.returncode == 0, res.stderr
         assert api.model("sphere")["version"] == before  # the table is the last scan's
         (entry,) = api.reload()

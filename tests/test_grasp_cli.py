@@ -36,8 +36,9 @@ def models(tmp_path_factory: pytest.TempPathFactory, sphere_grasps: SphereGrasps
                   "--seed", "3")
     assert res.returncode == 0, res.stderr
     assert "feasible grasps/s" in res.stdout
+    # K and σ given: no planning scan (the sphere's model runs one)
     res = run_cli("train", "grasp", "--data", str(data), "--out", str(prims / "cylinder1"),
-                  "--components", "4")
+                  "--components", "4", "--sigma", "1")
     assert res.returncode == 0, res.stderr
     shutil.copytree(sphere_grasps.model, prims / "sphere")
     doc = json.loads(compound_path("novel_object").read_text())
@@ -138,7 +139,7 @@ def test_bench_plans_and_executes_and_prints_the_table_3_1_row(models: Models,
     assert verified(rrd, tmp_path) and sum(rows(rrd).values()) > 0
     row = json.loads(res.stdout)
     manifest = json.loads((models.cylinder / "manifest.json").read_text())
-    # 4 Gaussians fitted; those whose σ-boundary grasps failed in simulation are dropped
+    # 4 Gaussians fitted at 1 σ (both given: no planning scan, nothing dropped)
     assert row["queries"] == 20 and row["components"] == manifest["metrics"]["components"] <= 4
     assert row["training_size"] == manifest["metrics"]["training_size"]
     for key in ("force_closure_rate", "lift_rate", "collision_rate", "projected_rate"):
