@@ -40,13 +40,19 @@ def listening_recorders(session: zenoh.Session, expect_one: bool,
         time.sleep(0.05)
 
 
+STALL_S = 10.0
+
+
 def await_filed(session: zenoh.Session, baseline: dict[str, Filed], expected: dict[str, int],
-                timeout_s: float, what: str = "samples") -> None:
+                timeout_s: float, what: str = "samples", stall_s: float = STALL_S) -> None:
     """Wait until each recorder of ``baseline`` still there filed ``expected`` more per key,
     over the keys it records (a recorder of other keys is not waited for).
 
-    Raises :class:`DeliveryError` naming the first recorder and key still short."""
+    Raises :class:`DeliveryError` naming the first recorder and key still short, at
+    ``timeout_s``, or sooner when the recorders still short filed nothing for ``stall_s``
+    (what they lack was lost on the way and will not come)."""
     deadline = time.monotonic() + timeout_s
+    progress, moved = None, time.monotonic()
     while baseline:
         now = recorders_filed(session)
         lagging = [(zid, key, got, n)
@@ -56,8 +62,12 @@ def await_filed(session: zenoh.Session, baseline: dict[str, Filed], expected: di
                    if got < n]
         if not lagging:
             return
-        if time.monotonic() > deadline:
+        t = time.monotonic()
+        if lagging != progress:
+            progress, moved = lagging, t
+        if t > deadline or t - moved > stall_s:
             zid, key, got, n = lagging[0]
-            raise DeliveryError(f"recorder {zid} filed {got} of {n} {what} of {key} "
-                                f"within {timeout_s:g} s")
+            within = (f"within {timeout_s:g} s" if t > deadline
+                      else f"and nothing more for {stall_s:g} s")
+            raise DeliveryError(f"recorder {zid} filed {got} of {n} {what} of {key} {within}")
         time.sleep(0.02)

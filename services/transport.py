@@ -41,6 +41,10 @@ class TransportConfig:
         return connect, listen
 
 
+ZENOH_WAIT_BEFORE_CLOSE_US = 5_000_000  # zenoh's default
+BLOCK_BEFORE_CLOSE_US = 60_000_000
+
+
 def zenoh_config(cfg: TransportConfig) -> zenoh.Config:
     """A zenoh.Config for ``cfg``; a config file, when given, is the starting point."""
     if cfg.config_file is not None:
@@ -49,6 +53,12 @@ def zenoh_config(cfg: TransportConfig) -> zenoh.Config:
         conf = zenoh.Config()
         conf.insert_json5("mode", json.dumps(cfg.mode))
         conf.insert_json5("scouting/multicast/enabled", "false")
+    block = "transport/link/tx/queue/congestion_control/block/wait_before_close"
+    if json.loads(conf.get_json(block)) == ZENOH_WAIT_BEFORE_CLOSE_US:
+        # A publisher BLOCKed this long closes its link, and what it puts until the link is
+        # back is lost: zenoh's 5 s made a 5 s network outage lose samples (tests/
+        # test_faults.py). Up to the lease (10 s) an outage now only delays them.
+        conf.insert_json5(block, str(BLOCK_BEFORE_CLOSE_US))
     connect, listen = cfg.resolved()
     if cfg.config_file is None or cfg.connect:
         conf.insert_json5("connect/endpoints", json.dumps(connect))
@@ -66,10 +76,19 @@ def open_session(cfg: TransportConfig) -> zenoh.Session:
     try:
         return zenoh.open(zenoh_config(cfg))
     except zenoh.ZError as exc:
-        connect, listen = cfg.resolved()
         first = str(exc).split(" at /")[0]
-        raise TransportError(f"cannot open a zenoh session (listen {', '.join(listen)}; "
-                             f"connect {', '.join(connect) or 'none'}): {first}") from None
+        raise TransportError(f"cannot open a zenoh session ({_where(cfg)}): {first}") from None
+
+
+def _where(cfg: TransportConfig) -> str:
+    """The endpoints a session was asked for: a config file's own, unless overridden."""
+    if cfg.config_file is None:
+        connect, listen = cfg.resolved()
+        return f"listen {', '.join(listen)}; connect {', '.join(connect) or 'none'}"
+    parts = [f"config {cfg.config_file}"]
+    parts += [f"listen {', '.join(cfg.listen)}"] if cfg.listen else []
+    parts += [f"connect {', '.join(cfg.connect)}"] if cfg.connect else []
+    return "; ".join(parts)
 
 
 def free_port(host: str = "127.0.0.1") -> int:

@@ -216,3 +216,50 @@ def test_a_full_disk_is_one_line_the_file_recoverable_the_devices_unaffected(
     finally:
         subprocess.run(["umount", "-l", str(small)], capture_output=True)
 
+
+
+def test_a_link_cut_between_hosts_for_5_s_loses_nothing_after_it(tmp_path):
+    from tests.netns import netns_pair, unusable_reason
+
+    why = unusable_reason()
+    if why is not None:
+        pytest.skip(why)
+    out, rig = tmp_path / "cut.mcap", "net"
+    demo = demonstration(SETUP, TRIAL, SEED)
+    with netns_pair() as net:  # the sensors on host a, the recorder on host b
+        endpoint = f"tcp/{net.addr_b}:7447"
+        rec = net.popen(net.b, pbdlab_cmd("record", "--out", str(out), "--listen", endpoint,
+                                          "--until-stop", "--quiet"), stderr=subprocess.PIPE)
+        rigp = net.popen(net.a, pbdlab_cmd(
+            "sensors", "rig", "--setup", SETUP, "--trial", str(TRIAL), "--seed", str(SEED),
+            "--speed", "1", "--rig", rig, "--connect", endpoint, "--wait-subscribers", "60"),
+            stderr=subprocess.PIPE, stdout=subprocess.PIPE)
+        assert rigp.stderr is not None
+        for line in rigp.stderr:  # the rig says when its session starts
+            if b"started" in line:
+                break
+        time.sleep(4.0)  # past the lead and the taps
+        cut_ns = time.time_ns()
+        net.cut()
+        time.sleep(5.0)
+        net.restore()
+        restored_ns = time.time_ns()
+        rig_out, rig_err = rigp.communicate(timeout=120)
+        assert rigp.returncode == 0, rig_err.decode()
+        _, err = rec.communicate(timeout=120)
+        assert rec.returncode == 0, err.decode()  # ended by the STOP, across the cut
+    # Nothing lost at all: the rig's publishers BLOCK through the outage (a link closes only
+    # after services.transport's 60 s, not zenoh's 5 s) and catch up once it is back.
+    stats = _stats(out)
+    assert stats["missing"] == {} and json.loads(rig_out)["published"] == stats["expected"]
+    for device, streams in (("ft", ["wrench"]), ("mocap", ["cap", "hand"]),
+                            ("tactile", ["glove"]), ("kinect", ["skeleton"])):
+        published = devices.sample_device(demo, device).seq.tolist()
+        for stream in streams:
+            assert _sequences(out, f"pbd/{rig}/{device}/{stream}") == published
+    # the outage shows in the log times: a pause as long as the cut, then the catch-up
+    with open(out, "rb") as f:
+        log = sorted(m.log_time for _s, _c, m in make_reader(f).iter_messages(
+            topics=[f"pbd/{rig}/ft/wrench"]))
+    pause = max(b - a for a, b in zip(log, log[1:], strict=False))
+    assert pause >= 0.5 * (restored_ns - cut_ns)

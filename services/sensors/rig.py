@@ -282,7 +282,15 @@ def run_rig(session: zenoh.Session, cfg: RigConfig,
                   **{f"{session_key}/{d}": 1 for d in cfg.external}}
         # Zenoh buffers what a publisher put; STOP goes out only once every recorder that
         # was listening has filed every sample, so no process ends with data in flight.
-        _await_recorders(session, baseline, {**published, **events}, cfg.delivery_timeout_s)
+        try:
+            _await_recorders(session, baseline, {**published, **events},
+                             cfg.delivery_timeout_s)
+        except RigError as exc:
+            # Samples lost on the way (a link closed): the session still ends, saying so.
+            plan_box.clear()
+            announcer.send(plan.event(schemas.SessionEvent.STOP, 0, published=published,
+                                      note=f"failed: {exc}"))
+            raise
         plan_box.clear()
         announcer.send(plan.event(schemas.SessionEvent.STOP, 0, published=published))
         events[session_key] += 1
