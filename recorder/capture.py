@@ -56,7 +56,11 @@ class Filed:
 def recorders_filed(session: zenoh.Session, timeout_s: float = 2.0) -> dict[str, Filed]:
     """Per recorder on the network (by zenoh id), what it has filed so far."""
     out: dict[str, Filed] = {}
-    for reply in session.get(f"{RECORDER_KEY}/*", timeout=timeout_s):
+    # Above the data's priority: after a network outage the link carries a backlog of
+    # BLOCKed samples, and a query queued behind it would time out as if no recorder were
+    # there (the reply goes at the query's priority).
+    for reply in session.get(f"{RECORDER_KEY}/*", timeout=timeout_s,
+                             priority=zenoh.Priority.INTERACTIVE_HIGH):
         if reply.ok is not None:
             try:
                 data = json.loads(reply.ok.payload.to_bytes())
@@ -83,6 +87,7 @@ class CaptureConfig:
     until_stop: bool = False
     flush_interval_s: float = 0.5
     stop_grace_s: float = 1.0
+    rig_gone_s: float = 60.0  # until_stop: a rig gone this long without its STOP ends it
 
 
 @dataclass
@@ -186,7 +191,7 @@ class Capture:
                 break
             if self.cfg.duration_s is not None and now - self._t0 >= self.cfg.duration_s:
                 break
-            if self.cfg.until_stop and self._stop_drained(now):
+            if self.cfg.until_stop and (self._stop_drained(now) or self._rigs_gone()):
                 break
             if status is not None and now >= next_status:
                 st = self.status()
@@ -330,6 +335,22 @@ class Capture:
             return True
         return now - max(self._stop_seen_at, self._last_receive) >= self.cfg.stop_grace_s
 
+    def _rigs_gone(self) -> bool:
+        """Every session still open belongs to a rig whose liveliness was lost
+        ``rig_gone_s`` ago and not regained (killed, or cut off for good): its STOP will not
+        come. Each such session is noted so."""
+        open_ = [s for s in self._sessions.values() if not s.get("stopped")]
+        if not open_:
+            return False
+        limit = time.time_ns() - int(self.cfg.rig_gone_s * 1e9)
+        lost = [self._alive.lost_since(f"pbd/{s['rig']}/@alive/rig") for s in open_]
+        if any(t is None or t > limit for t in lost):
+            return False
+        for entry, t in zip(open_, lost, strict=True):
+            entry["note"] = (f"the rig left without a STOP: its liveliness was lost at "
+                             f"{t} (unix ns) and not regained within {self.cfg.rig_gone_s:g} s")
+        return True
+
     def _channel_metadata(self, key: str) -> Mapping[str, str]:
         parts = key.split("/")
         if len(parts) != 4 or parts[0] != "pbd":
@@ -389,6 +410,13 @@ class _Liveliness:
                 spans[-1]["regained_unix_ns"] = now
             if not spans:
                 del self._events[key]
+
+    def lost_since(self, key: str) -> int | None:
+        """When ``key``'s token was lost, while it is (None: alive, or never seen)."""
+        with self._lock:
+            spans = self._events.get(key)
+            last = spans[-1] if spans else None
+            return last["lost_unix_ns"] if last and last["regained_unix_ns"] is None else None
 
     def events(self) -> dict[str, list[dict[str, int | None]]]:
         with self._lock:

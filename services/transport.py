@@ -4,6 +4,10 @@ Every process takes ``--connect``/``--listen`` endpoints or a zenoh JSON5 config
 neither, a process listens on an ephemeral loopback port and connects to the hub endpoint
 ``tcp/127.0.0.1:7447``; peers find each other through the hub by gossip. The recorder is the
 hub by default: with neither flag it listens on that endpoint.
+
+Across a network, use the configs in ``configs/zenoh/`` instead: every process a TLS client
+of one router (``python -m services.zenoh_router``) with its own certificate
+(``python -m services.zenoh_certs``), and the router's access-control list.
 """
 
 from __future__ import annotations
@@ -42,7 +46,11 @@ class TransportConfig:
 
 
 ZENOH_WAIT_BEFORE_CLOSE_US = 5_000_000  # zenoh's default
-BLOCK_BEFORE_CLOSE_US = 60_000_000
+# Just under the lease (10 s), not past it: a link the lease closed while a put was blocked
+# on it never came back (measured across two network namespaces: a 15 s cut with 15 s here
+# left the hosts apart for good, with 9 s they are back ~1 s after the link), and a cut up to
+# ~5 s, which TCP's retransmission picks up within ~6 s, only delays the samples.
+BLOCK_BEFORE_CLOSE_US = 9_000_000
 
 
 def zenoh_config(cfg: TransportConfig) -> zenoh.Config:
@@ -57,7 +65,7 @@ def zenoh_config(cfg: TransportConfig) -> zenoh.Config:
     if json.loads(conf.get_json(block)) == ZENOH_WAIT_BEFORE_CLOSE_US:
         # A publisher BLOCKed this long closes its link, and what it puts until the link is
         # back is lost: zenoh's 5 s made a 5 s network outage lose samples (tests/
-        # test_faults.py). Up to the lease (10 s) an outage now only delays them.
+        # test_faults.py). A short outage now only delays them.
         conf.insert_json5(block, str(BLOCK_BEFORE_CLOSE_US))
     connect, listen = cfg.resolved()
     if cfg.config_file is None or cfg.connect:

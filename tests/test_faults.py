@@ -18,7 +18,14 @@ from recorder.reading import read_recording
 from recorder.recover import recover
 from recorder.tap_search import channel_signals
 from services.app.align import align_file
-from services.sensors.rig import DeviceNode, RigConfig, RigResult, demonstration, run_rig
+from services.sensors.rig import (
+    DeviceNode,
+    RigConfig,
+    RigError,
+    RigResult,
+    demonstration,
+    run_rig,
+)
 from services.sim import devices
 from services.transport import TransportConfig, open_session
 from tests.conftest import Procs, pbdlab_cmd
@@ -199,9 +206,13 @@ def test_a_full_disk_is_one_line_the_file_recoverable_the_devices_unaffected(
         full, fixed = small / "full.mcap", tmp_path / "fixed.mcap"
         rec = _recorder(procs, full, endpoint)
         _await_recorder(peer)
+        cfg = RigConfig(setup=SETUP, trial=TRIAL, seed=SEED, speed=0, rig="full",
+                        wait_subscribers_s=10, delivery_timeout_s=5)
         with Capture(hub, CaptureConfig(out=tmp_path / "whole.mcap")):
-            result = run_rig(peer, RigConfig(setup=SETUP, trial=TRIAL, seed=SEED, speed=0,
-                                             rig="full", wait_subscribers_s=10))
+            # the rig ends its session, and says which recorder did not get all of it
+            with pytest.raises(RigError, match="stopped answering"):
+                run_rig(peer, cfg)
+        published = dict(_stats(tmp_path / "whole.mcap")["sessions"][0]["published"])
         _, err = rec.communicate(timeout=60)
         errors = [ln for ln in err.decode().splitlines() if "error" in ln]
         assert rec.returncode == 2 and len(errors) == 1 and "Traceback" not in err.decode()
@@ -212,10 +223,10 @@ def test_a_full_disk_is_one_line_the_file_recoverable_the_devices_unaffected(
         assert seqs == sorted(seqs)
         # the devices went on: the other recorder has every sample the rig published
         stats = _stats(tmp_path / "whole.mcap")
-        assert stats["expected"] == result.published and stats["missing"] == {}
+        assert stats["expected"] == published and stats["missing"] == {}
+        assert "stopped answering" in stats["sessions"][0]["note"]
     finally:
         subprocess.run(["umount", "-l", str(small)], capture_output=True)
-
 
 
 def test_a_link_cut_between_hosts_for_5_s_loses_nothing_after_it(tmp_path):
@@ -249,7 +260,7 @@ def test_a_link_cut_between_hosts_for_5_s_loses_nothing_after_it(tmp_path):
         _, err = rec.communicate(timeout=120)
         assert rec.returncode == 0, err.decode()  # ended by the STOP, across the cut
     # Nothing lost at all: the rig's publishers BLOCK through the outage (a link closes only
-    # after services.transport's 60 s, not zenoh's 5 s) and catch up once it is back.
+    # after services.transport's 9 s, not zenoh's 5 s) and catch up once it is back.
     stats = _stats(out)
     assert stats["missing"] == {} and json.loads(rig_out)["published"] == stats["expected"]
     for device, streams in (("ft", ["wrench"]), ("mocap", ["cap", "hand"]),
@@ -263,3 +274,33 @@ def test_a_link_cut_between_hosts_for_5_s_loses_nothing_after_it(tmp_path):
             topics=[f"pbd/{rig}/ft/wrench"]))
     pause = max(b - a for a, b in zip(log, log[1:], strict=False))
     assert pause >= 0.5 * (restored_ns - cut_ns)
+
+
+def test_a_rig_killed_mid_session_ends_record_until_stop_with_a_note(hub, procs, endpoint,
+                                                                     tmp_path):
+    out, rig = tmp_path / "orphan.mcap", "gone"
+    cap = Capture(hub, CaptureConfig(out=out, until_stop=True, rig_gone_s=2.0,
+                                     duration_s=300))
+    cap.start()
+    rigp = procs.start(pbdlab_cmd("sensors", "rig", "--setup", SETUP, "--trial", str(TRIAL),
+                                  "--seed", str(SEED), "--speed", "1", "--rig", rig,
+                                  "--connect", endpoint, "--wait-subscribers", "60"),
+                       stderr=subprocess.PIPE, stdout=subprocess.DEVNULL)
+    assert rigp.stderr is not None
+    for line in rigp.stderr:
+        if b"started" in line:
+            break
+    time.sleep(1.0)
+    rigp.send_signal(signal.SIGKILL)
+    rigp.wait()
+    final = cap.wait()
+    cap.close()
+    assert final.elapsed_s < 300  # ended without a STOP
+    (session,) = _stats(out)["sessions"]
+    assert not session["stopped"] and "the rig left without a STOP" in session["note"]
+
+
+def test_an_external_device_is_not_also_played_by_the_rig(peer):
+    cfg = RigConfig(setup=SETUP, devices=("ft", "mocap"), external=("ft",))
+    with pytest.raises(RigError, match="ft cannot run both here and in another process"):
+        run_rig(peer, cfg)

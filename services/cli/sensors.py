@@ -44,7 +44,8 @@ def register(sub: Any) -> None:
     r.add_argument("--rig", default="bench1", help="rig name in the key expressions")
     r.add_argument("--devices", type=_devices, default=None,
                    help="devices to run in this process (default: every device that watches "
-                        "the setup, ft,mocap,tactile,kinect or kinect; 'none' for none)")
+                        "the setup, ft,mocap,tactile,kinect or kinect, and is not --external; "
+                        "'none' for none)")
     r.add_argument("--external", type=_devices, default=(),
                    help="devices running in other processes to wait for, e.g. ft,mocap")
     r.add_argument("--wait-subscribers", type=number(0), default=0.0, metavar="S",
@@ -69,7 +70,9 @@ def rig(args: argparse.Namespace) -> int:
     from services.sim.setups import setup_devices
     from services.transport import open_session
 
-    here = setup_devices(args.setup) if args.devices is None else args.devices
+    # by default every device that watches the setup and does not run elsewhere
+    here = (tuple(d for d in setup_devices(args.setup) if d not in args.external)
+            if args.devices is None else args.devices)
     cfg = RigConfig(setup=args.setup, trial=args.trial, seed=args.seed, speed=args.speed,
                     rig=args.rig, devices=here, external=args.external,
                     wait_subscribers_s=args.wait_subscribers)

@@ -23,8 +23,9 @@ def register(sub: Any) -> None:
                    help="folder of model folders (default ./models)")
     p.add_argument("--data", type=Path, default=None,
                    help="folder of datasets training jobs may read (default: no jobs)")
-    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default "
-                                                       "127.0.0.1)")
+    p.add_argument("--host", default="127.0.0.1",
+                   help="address to listen on (default 127.0.0.1; any other needs --token-file "
+                        "and is warned about)")
     p.add_argument("--port", type=number(1, 65535, integer=True), default=8000,
                    help="port (default 8000)")
     p.add_argument("--token-file", type=Path, default=None,
@@ -73,6 +74,10 @@ def serve(args: argparse.Namespace) -> int:
         raise ParameterError("--rerun shows the control sessions of one worker: use "
                              "--workers 1")
     announce(rerun, "pbdlab serve")
+    if not is_loopback(args.host):
+        err(f"pbdlab serve: warning: {args.host} is not a loopback address: anyone who can "
+            f"reach this machine can call the service (with the token); HTTP is plain "
+            f"text, so the token crosses the network readable: put a TLS proxy in front")
     err(f"pbdlab serve: http://{args.host}:{args.port} (models {args.models}"
         f"{f', datasets {args.data}' if args.data else ''}"
         f"{', token required' if token else ''}); docs at /docs; Ctrl-C stops")

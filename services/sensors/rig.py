@@ -28,7 +28,7 @@ from google.protobuf.message import DecodeError
 import schemas
 from learning.errors import PbdlabError
 from recorder.capture import Filed
-from recorder.delivery import DeliveryError, await_filed, listening_recorders
+from recorder.delivery import ABSENT_S, DeliveryError, await_filed, listening_recorders
 from services.sensors.messages import STREAMS, PreparedStream, prepare
 from services.sensors.player import declare_publisher, play, reply_json, wait_matching
 from services.sim import devices
@@ -213,6 +213,10 @@ def run_rig(session: zenoh.Session, cfg: RigConfig,
     except ValueError as exc:
         raise RigError(str(exc)) from None
     watching = setup_devices(cfg.setup)
+    both = sorted(set(cfg.devices) & set(cfg.external))
+    if both:
+        raise RigError(f"{', '.join(both)} cannot run both here and in another process "
+                       f"(--devices and --external)")
     for d in (*cfg.devices, *cfg.external):
         if d not in STREAMS:
             raise RigError(f"unknown device {d!r}; expected some of {', '.join(ALL_DEVICES)}")
@@ -294,7 +298,8 @@ def run_rig(session: zenoh.Session, cfg: RigConfig,
         plan_box.clear()
         announcer.send(plan.event(schemas.SessionEvent.STOP, 0, published=published))
         events[session_key] += 1
-        _await_recorders(session, baseline, events, cfg.delivery_timeout_s)
+        # a `record --until-stop` leaves once it filed the STOP: not waited for then
+        _await_recorders(session, baseline, events, cfg.delivery_timeout_s, absent_s=None)
         say(f"session {plan.session_id} stopped: {sum(published.values())} samples")
         return RigResult(plan, published, time.monotonic() - t_start)
     finally:
@@ -322,9 +327,10 @@ def _tap_marker(announcer: _Announcer, plan: SessionPlan, first_tap_s: float) ->
 
 
 def _await_recorders(session: zenoh.Session, baseline: dict[str, Filed],
-                     expected: dict[str, int], timeout_s: float) -> None:
+                     expected: dict[str, int], timeout_s: float,
+                     absent_s: float | None = ABSENT_S) -> None:
     try:
-        await_filed(session, baseline, expected, timeout_s)
+        await_filed(session, baseline, expected, timeout_s, absent_s=absent_s)
     except DeliveryError as exc:
         raise RigError(str(exc)) from None
 
@@ -402,6 +408,7 @@ def _wait_tokens(session: zenoh.Session, rig: str, names: Sequence[str], timeout
 
 
 STOP_WAIT_S = 120.0
+JOIN_POLL_S = 2.0
 
 
 def _wait_stop(stops: queue.Queue[schemas.SessionEvent], plan: SessionPlan,
@@ -446,23 +453,29 @@ class DeviceNode:
                                                  schemas.SessionEvent))
         played = 0
         # A session already running (this process restarted, or started late) is joined
-        # where it stands: what was due before now stays a gap in the recording.
-        joining = session_in_progress(self.session, self.rig)
-        last: SessionPlan | None = None
+        # where it stands: what was due before now stays a gap in the recording. The rig is
+        # asked at the start and whenever no START came for a while (a query can time out).
+        seen: set[SessionPlan] = set()
+        next_ask = 0.0
         try:
             say(f"{self.device} ready on {key}")
             while not self.stop.is_set() and (sessions is None or played < sessions):
                 from_ns = None
-                if joining is not None:
-                    plan, joining, from_ns = joining, None, time.time_ns()
-                else:
-                    try:
-                        plan = SessionPlan.from_event(starts.get(timeout=0.2))
-                    except queue.Empty:
+                try:
+                    plan = SessionPlan.from_event(starts.get(timeout=0.2))
+                except queue.Empty:
+                    if time.monotonic() < next_ask:
                         continue
-                    if plan == last:
-                        continue  # the START of the session this process joined
-                last = plan
+                    next_ask = time.monotonic() + JOIN_POLL_S
+                    running = session_in_progress(self.session, self.rig)
+                    if running is None or running in seen:
+                        continue
+                    plan, from_ns = running, time.time_ns()
+                    if from_ns <= plan.anchor_unix_ns:
+                        from_ns = None  # not started yet (its START is on the way): all of it
+                if plan in seen:
+                    continue  # the START of a session this process joined, or skipped
+                seen.add(plan)
                 if self.device not in setup_devices(plan.setup):
                     say(f"{self.device}: {plan.session_id} is not watched by {self.device}; "
                         f"skipped")
