@@ -109,6 +109,9 @@ def test_a_body_over_the_limit_is_413_whether_its_length_is_declared_or_streamed
             for content in (big, chunks()):
                 res = http.post(route, content=content, headers={"content-type": ctype})
                 assert res.status_code == 413, (route, res.text)
+                # one documented shape, declared or streamed, naming the limit in force
+                assert res.headers["content-type"] == "application/json", res.text
+                assert str(LIMIT) in res.json()["detail"], res.text
         res = http.post("/v1/models/grasp/plan", json={"poses": [POSE] * 10})
         assert res.status_code == 200  # under the limit, the same body is planned
 

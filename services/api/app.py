@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any
 
+import orjson
 from fastapi import Depends, FastAPI, Request
 from fastapi.exceptions import HTTPException, RequestValidationError
 from fastapi.responses import JSONResponse
@@ -146,6 +147,50 @@ class _Metrics:
                 time.perf_counter() - t0)
 
 
+_STARLETTE_413 = (b"Content Too Large", b'{"detail":"Content Too Large"}')
+
+
+class _UniformTooLarge:
+    """Starlette's body-limit 413, plain text for a declared Content-Length over the limit
+    and a bare JSON "Content Too Large" for a streamed body, as the documented
+    ``{"detail": ...}`` naming the limit in force (the route's or the service's)."""
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        held: list[Message] = []
+
+        async def send_uniform(message: Message) -> None:
+            if message["type"] == "http.response.start" and message["status"] == 413:
+                held.append(message)
+                return
+            if not held:
+                await send(message)
+                return
+            held.append(message)
+            if message.get("more_body", False):
+                return
+            body = b"".join(m.get("body", b"") for m in held[1:])
+            if body not in _STARLETTE_413:
+                for m in held:
+                    await send(m)
+                return
+            limit = scope.get("starlette.max_body_size")  # the limiter's, while it answers
+            text = orjson.dumps({"detail": f"the body is larger than the {limit} bytes this "
+                                           f"route accepts" if limit is not None
+                                 else "the body is larger than this route accepts"})
+            await send({"type": "http.response.start", "status": 413, "headers": [
+                (b"content-type", b"application/json"),
+                (b"content-length", str(len(text)).encode())]})
+            await send({"type": "http.response.body", "body": text})
+
+        await self.app(scope, receive, send_uniform)
+
+
 class _Gauges:
     """Sessions open, jobs by state, models by kind: read when Prometheus scrapes."""
 
@@ -197,6 +242,12 @@ def create_app(config: ServiceConfig) -> FastAPI:
                     "(ch. 5) and training jobs. Units are SI (m, rad, N, N·m, s) unless a "
                     "field says otherwise.")
     app.state.service = svc
+    # Every 413 in the documented shape: Starlette's body limit answers a declared
+    # Content-Length over it in plain text, a streamed body in JSON. (FastAPIOffline is a
+    # function, so the stack is wrapped on the instance, where Starlette builds it lazily.)
+    build = app.build_middleware_stack
+    setattr(app, "build_middleware_stack",  # noqa: B010
+            lambda: _UniformTooLarge(build()))
     histogram = Histogram("pbdlab_http_request_duration_seconds",
                           "HTTP request duration by method, route and status",
                           ["method", "route", "status"], registry=svc.metrics,
