@@ -7,7 +7,12 @@ between the last recovered sample and the kill. The baseline is the writer's flu
 started again in the same session; the gap in its stream is measured against the time it
 was away (its liveliness lost and regained, as ``recording_stats`` names them).
 
-    python -m bench.faults [--repeats 5] [--json]
+A network cut (``--cut S``, repeatable, needs root): the sensors in one network namespace,
+the recorder in another, the veth between them down for S seconds of a session played at
+half speed; the force-torque samples lost against those published, and how soon after the
+link the devices' liveliness was back.
+
+    python -m bench.faults [--repeats 5] [--cut 5 --cut 15] [--json]
 """
 
 from __future__ import annotations
@@ -119,9 +124,58 @@ def _gap(final: CaptureStatus, key: str) -> dict[str, float]:
             "samples_missing": span["last_missing"] - span["first_missing"] + 1}
 
 
+def network_cut(folder: Path, cut_s: float) -> dict[str, float]:
+    """Sensors on one host, the recorder on another (network namespaces), the link between
+    them down for ``cut_s`` seconds of a session at half speed: what was lost, and how soon
+    after the link the recorder had the devices back."""
+    from bench.netns import netns_pair, unusable_reason
+
+    why = unusable_reason()
+    if why is not None:
+        raise SystemExit(f"--cut needs network namespaces: {why}")
+    out = folder / f"cut{cut_s:g}.mcap"
+    cmd = [sys.executable, "-m", "services.cli"]
+    with netns_pair() as net:
+        endpoint = f"tcp/{net.addr_b}:7447"
+        rec = net.popen(net.b, [*cmd, "record", "--out", str(out), "--listen", endpoint,
+                                "--until-stop", "--quiet"], stderr=subprocess.DEVNULL,
+                        cwd=REPO)
+        rig = net.popen(net.a, [*cmd, "sensors", "rig", "--setup", SETUP, "--trial",
+                                str(TRIAL), "--seed", str(SEED), "--speed", "0.5", "--rig",
+                                "cut", "--connect", endpoint, "--wait-subscribers", "60"],
+                        stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, cwd=REPO)
+        assert rig.stderr is not None
+        for line in rig.stderr:
+            if b"started" in line:
+                break
+        time.sleep(6.0)
+        net.cut()
+        time.sleep(cut_s)
+        net.restore()
+        restored_ns = time.time_ns()
+        rig.communicate(timeout=300)
+        rec.wait(timeout=300)
+    with open(out, "rb") as f:
+        meta = {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}
+    stats = {k: json.loads(v) for k, v in meta["recording_stats"].items()
+             if k in ("streams", "sessions")}
+    (session,) = stats["sessions"]
+    key = "pbd/cut/ft/wrench"
+    published = session.get("published", {}).get(key, 0)
+    stream = next(s for s in stats["streams"] if s["key"] == key)
+    spans = [s for s in stream["missing_spans"] if s.get("liveliness_regained_unix_ns")]
+    back = (spans[0]["liveliness_regained_unix_ns"] - restored_ns) / 1e9 if spans else 0.0
+    return {"cut_s": cut_s, "ft_published": published,
+            "ft_lost": published - stream["messages"],
+            "back_after_link_s": back, "stopped": bool(session.get("stopped"))}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeats", type=int, default=5, help="kills of each kind (default 5)")
+    ap.add_argument("--cut", type=float, action="append", default=None, metavar="S",
+                    help="also cut the link between two network namespaces for S seconds "
+                         "(repeatable; needs root)")
     ap.add_argument("--json", action="store_true", help="print the figures as JSON")
     args = ap.parse_args(argv)
     losses, gaps = [], []
@@ -134,23 +188,28 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  kill {i + 1}/{args.repeats}: recorder lost {losses[-1]:.3f} s; device "
                   f"gap {gaps[-1]['gap_s']:.2f} s for {gaps[-1]['away_s']:.2f} s away",
                   file=sys.stderr)
-    result = {
-        "recorder_kill_loss_s": {"median": statistics.median(losses), "max": max(losses),
-                                 "flush_interval_s": FLUSH_INTERVAL_S},
-        "device_restart": {"median_gap_s": statistics.median(g["gap_s"] for g in gaps),
-                           "median_away_s": statistics.median(g["away_s"] for g in gaps)},
-    }
+        cuts = [network_cut(Path(tmp), c) for c in args.cut or ()]
+    loss = ({"median": statistics.median(losses), "max": max(losses),
+             "flush_interval_s": FLUSH_INTERVAL_S} if losses else {})
+    dev = ({"median_gap_s": statistics.median(g["gap_s"] for g in gaps),
+            "median_away_s": statistics.median(g["away_s"] for g in gaps)} if gaps else {})
     if args.json:
-        print(json.dumps(result, indent=2))
+        print(json.dumps({"recorder_kill_loss_s": loss, "device_restart": dev,
+                          "network_cuts": cuts}, indent=2))
         return 0
-    loss = result["recorder_kill_loss_s"]
-    print(f"recorder SIGKILL at speed 1: lost median {loss['median']:.3f} s, max "
-          f"{loss['max']:.3f} s (flush interval {FLUSH_INTERVAL_S} s: ratio "
-          f"{loss['max'] / FLUSH_INTERVAL_S:.2f})")
-    dev = result["device_restart"]
-    print(f"ft process SIGKILL + restart: stream gap median {dev['median_gap_s']:.2f} s for "
-          f"{dev['median_away_s']:.2f} s without liveliness (ratio "
-          f"{dev['median_gap_s'] / dev['median_away_s']:.2f})")
+    if loss:
+        print(f"recorder SIGKILL at speed 1: lost median {loss['median']:.3f} s, max "
+              f"{loss['max']:.3f} s (flush interval {FLUSH_INTERVAL_S} s: ratio "
+              f"{loss['max'] / FLUSH_INTERVAL_S:.2f})")
+    if dev:
+        print(f"ft process SIGKILL + restart: stream gap median {dev['median_gap_s']:.2f} s "
+              f"for {dev['median_away_s']:.2f} s without liveliness (ratio "
+              f"{dev['median_gap_s'] / dev['median_away_s']:.2f})")
+    for c in cuts:
+        print(f"link cut {c['cut_s']:g} s: {c['ft_lost']:.0f} of {c['ft_published']:.0f} ft "
+              f"samples lost ({c['ft_lost'] / c['ft_published']:.1%}); devices back "
+              f"{c['back_after_link_s']:.1f} s after the link; session "
+              f"{'stopped' if c['stopped'] else 'never stopped'}")
     return 0
 
 

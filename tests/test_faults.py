@@ -230,7 +230,7 @@ def test_a_full_disk_is_one_line_the_file_recoverable_the_devices_unaffected(
 
 
 def test_a_link_cut_between_hosts_for_5_s_loses_nothing_after_it(tmp_path):
-    from tests.netns import netns_pair, unusable_reason
+    from bench.netns import netns_pair, unusable_reason
 
     why = unusable_reason()
     if why is not None:

@@ -20,7 +20,7 @@ import pytest
 
 from services.api.server import serve_command, wait_until_up
 from tests.conftest import REPO, Procs, free_port
-from tests.netns import NetnsPair, netns_pair, unusable_reason
+from bench.netns import NetnsPair, netns_pair, unusable_reason
 
 MODELS = REPO / "tests" / "data" / "regress" / "models"  # bottle, boxes, grasp (read only)
 TOKEN = "s3cret-t0ken"

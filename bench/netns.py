@@ -1,5 +1,5 @@
-"""Network namespaces for tests: two hosts joined by a veth pair, processes run inside one
-with ``ip netns exec``, the link cut and restored. Needs root and iproute2.
+"""Network namespaces for tests and benches: two hosts joined by a veth pair, processes run
+inside one with ``ip netns exec``, the link cut and restored. Needs root and iproute2.
 
 Each pair is its own network, invisible from the host and from every other pair, so the
 same addresses serve every test, even in parallel; names carry this process's id and a
