@@ -4,12 +4,18 @@ A scan reads every folder's manifest and loads the model through the store (mani
 npz only, every array's sha256 checked; never a pickle). A model's version is the sha256 of
 its ``arrays.npz``: a folder replaced on disk is a new version at the next scan, and what
 was loaded before stays alive for whoever holds it (an open control session). A folder that
-does not load is listed with its error and served to nobody. Requests read the last scan's
-table, never the disk.
+does not load is listed with its error and served to nobody; one that loaded at the scan
+before (a file changed in place, a copy half done) is refused in one line (``refused``, and
+a warning in the log) while its last good version goes on being served. The ``arrays.npz``
+file's sha256 is checked against the manifest at every scan: the store's cache, keyed by
+the manifest's sha256, would otherwise hand back the old arrays for a tampered file. Requests
+read the last scan's table, never the disk.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import logging
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,9 +24,11 @@ from typing import Any
 from learning.errors import PbdlabError
 from services.api.bodies import NAME_RE
 from services.app.store import ModelStore, read_manifest
-from services.trainer.artifact import ARRAYS
+from services.trainer.artifact import ARRAYS, MANIFEST, ArtifactError, file_sha256
 
 __all__ = ["Entry", "NotFound", "Registry", "WrongKind", "check_name", "inside"]
+
+log = logging.getLogger(__name__)
 
 
 class NotFound(PbdlabError):
@@ -82,6 +90,7 @@ class Entry:
     manifest: dict[str, Any] = field(default_factory=dict)
     model: Any = None
     error: str | None = None
+    refused: str | None = None  # why the folder on disk was refused; this is its last good
 
     def describe(self) -> dict[str, Any]:
         m = self.manifest
@@ -92,6 +101,8 @@ class Entry:
                                "metrics": m.get("metrics", {})}
         if self.error is not None:
             out["error"] = self.error
+        if self.refused is not None:
+            out["refused"] = self.refused
         if self.kind in SIGNATURES:
             out.update(SIGNATURES[self.kind])
         if self.kind == "bottle" and self.model is not None:
@@ -101,6 +112,16 @@ class Entry:
         elif self.kind == "grasp" and self.model is not None:
             out["object"] = self.model.object_spec
         return out
+
+
+def _check_arrays(folder: Path, version: str | None) -> None:
+    """The arrays file is the one the manifest names (the store's loaders check this too,
+    but only when its cache misses)."""
+    path = folder / ARRAYS
+    if not path.is_file():
+        raise ArtifactError(f"{path}: missing; the model folder is incomplete")
+    if file_sha256(path) != version:
+        raise ArtifactError(f"{path}: sha256 differs from {MANIFEST}; the file was changed")
 
 
 class Registry:
@@ -118,10 +139,18 @@ class Registry:
         found: dict[str, Entry] = {}
         folders = sorted(p for p in self.root.iterdir() if p.is_dir()) \
             if self.root.is_dir() else []
+        with self._lock:
+            before = dict(self._entries)
         for path in folders:
             if not NAME_RE.match(path.name):  # hidden: a folder being written, a job's
                 continue
-            found[path.name] = self._load(path)
+            entry = self._load(path)
+            last = before.get(path.name)
+            if entry.error is not None and last is not None and last.model is not None:
+                log.warning("model %r: %s; version %s goes on being served", path.name,
+                            entry.error, last.version)
+                entry = dataclasses.replace(last, refused=entry.error)
+            found[path.name] = entry
         with self._lock:
             self._entries = found
             self.scans += 1
@@ -138,6 +167,7 @@ class Registry:
         entry = Entry(path.name, path, kind if isinstance(kind, str) else None,
                       str(version) if version else None, manifest)
         try:
+            _check_arrays(path, entry.version)
             entry.model = self.store.load(path)
         except (PbdlabError, OSError, ValueError, KeyError) as exc:
             entry.error = str(exc)

@@ -21,13 +21,15 @@ async def healthz() -> dict[str, str]:
     return {"status": "ok"}
 
 
-@guarded.get("/readyz", summary="the registry is loaded: models by state")
+@guarded.get("/readyz", summary="the registry is loaded: models by state (refused: a "
+                               "changed folder refused, its last good version served)")
 async def readyz(request: Request) -> dict[str, Any]:
     svc = service(request)
     entries = svc.registry.entries()
     return {"ready": svc.registry.scans > 0,
             "models": sum(e.error is None for e in entries),
             "broken": sum(e.error is not None for e in entries),
+            "refused": sum(e.refused is not None for e in entries),
             "jobs": svc.jobs is not None}
 
 
