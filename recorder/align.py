@@ -15,10 +15,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from recorder.alignment import Aligned, AlignParams
+from recorder.alignment import Aligned, AlignmentError, AlignParams
 from recorder.arrays import RecordingArrays
 from recorder.clocks import fit_clocks, skeleton_clock
-from recorder.resample import gap_runs
+from recorder.resample import RATE_HZ, gap_runs
 from recorder.segments import cycle_segments
 from recorder.streams import derived_signals, resample_streams
 from recorder.tap_search import channel_signals, find_taps
@@ -43,6 +43,9 @@ def align(rec: RecordingArrays, params: AlignParams | None = None) -> Aligned:
 
     streams, valid, t_src = resample_streams(rec, clocks, params)
     grid = streams.pop("grid_over")
+    if len(grid) < 2:
+        raise AlignmentError(f"{where}: the streams span {len(grid)} point(s) of the "
+                             f"{RATE_HZ:g} Hz grid; nothing to align")
     axis = np.asarray(params.bottle_axis, dtype=np.float64)
     axis = axis / np.linalg.norm(axis)
     end_taps = taps[ref].end

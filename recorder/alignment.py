@@ -7,12 +7,13 @@ ns; device stamps are int64 ns on each device's own clock.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from learning.errors import PbdlabError
+from learning.errors import ParameterError, PbdlabError
 from recorder.resample import RATE_HZ
 
 __all__ = ["AlignParams", "Aligned", "AlignmentError", "ChannelClock", "Segment"]
@@ -53,12 +54,42 @@ class AlignParams:
     skeleton_drift_prior_ppm: float = 100.0
 
     def __post_init__(self) -> None:
-        if not 0 < self.cutoff_hz < RATE_HZ / 2:
-            raise ValueError(f"cutoff_hz must be in (0, {RATE_HZ / 2}) Hz, got {self.cutoff_hz}")
-        if self.filter_order < 1:
-            raise ValueError(f"filter_order must be ≥ 1, got {self.filter_order}")
-        if self.max_gap_samples < 1:
-            raise ValueError(f"max_gap_samples must be ≥ 1, got {self.max_gap_samples}")
+        for name, lo, hi in _RANGES:
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise ParameterError(f"{name} must be a number, got {value!r}")
+            if not lo <= value <= hi or (name == "cutoff_hz" and not value < hi):
+                raise ParameterError(f"{name} must be in {_interval(name, lo, hi)}, got "
+                                     f"{value!r}")
+        if isinstance(self.filter_order, bool) or not isinstance(self.filter_order, int):
+            raise ParameterError(f"filter_order must be a whole number, got "
+                                 f"{self.filter_order!r}")
+        if not isinstance(self.refine_skeleton, bool):
+            raise ParameterError(f"refine_skeleton must be true or false, got "
+                                 f"{self.refine_skeleton!r}")
+        axis = self.bottle_axis
+        if not isinstance(axis, tuple | list) or len(axis) != 3 or any(
+                isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v)
+                for v in axis) or math.hypot(*axis) < 1e-9:
+            raise ParameterError(f"bottle_axis must be three finite numbers, not all zero, "
+                                 f"got {axis!r}")
+
+
+# (field, low, high) of every numeric parameter, ends included (NaN is in no range), but
+# for the Nyquist frequency. Below 0.01 Hz (a 100 s period) the Butterworth design is
+# singular (1e-9 Hz at order 2).
+MIN_CUTOFF_HZ = 0.01
+_RANGES = (("cutoff_hz", MIN_CUTOFF_HZ, RATE_HZ / 2), ("filter_order", 1, 8),
+           ("max_gap_samples", 1.0, math.inf), ("search_s", 1.0, math.inf),
+           ("contact_kpa", 0.0, math.inf), ("grip_on_n", 0.0, math.inf),
+           ("grip_off_n", 0.0, math.inf), ("min_cycle_s", 0.0, math.inf),
+           ("merge_s", 0.0, math.inf), ("skeleton_drift_prior_ppm", 0.0, math.inf))
+
+
+def _interval(name: str, lo: float, hi: float) -> str:
+    if name == "cutoff_hz":
+        return f"[{lo:g}, {hi:g}) Hz"
+    return f"[{lo:g}, {hi:g}]" if math.isfinite(hi) else f"[{lo:g}, ∞)"
 
 
 @dataclass(frozen=True)

@@ -128,6 +128,9 @@ class Capture:
         self._sessions: dict[tuple[str, str, int], dict[str, object]] = {}
         self._device_info: dict[tuple[str, str], dict[str, object]] = {}
         self._alive = _Liveliness()
+        self._asks = _Asks(session)
+        # sessions whose @info/session answer (the simulator's ground truth) is awaited
+        self._truths: list[tuple[str, str]] = []
         self._last_channel: dict[str, tuple[zenoh.Encoding, Channel]] = {}
         self._error: RecordingError | None = None
         self._last_receive = time.monotonic()
@@ -263,10 +266,13 @@ class Capture:
                     for _ in range(n):
                         log_ns, sample = queue.popleft()
                         self._file(log_ns, sample)
+                if self._truths:
+                    self._file_answers(wait_s=0.0)
                 now = time.monotonic()
                 if now - last_flush >= self.cfg.flush_interval_s:
                     writer.flush()
                     last_flush = now
+            self._file_answers(wait_s=INFO_TIMEOUT_S)
             writer.flush()
         except OSError as exc:
             self._fail(exc)
@@ -291,25 +297,38 @@ class Capture:
                 seq, stamp = schemas.unpack_attachment(att.to_bytes())
             except ValueError:
                 pass  # a foreign attachment: the payload's own fields are used instead
-        self._writer.write_to(ch, payload, log_ns, seq, stamp)
+        ev = None
         if key.endswith("/session") and ch.encoding == _SESSION_ENCODING:
-            self._on_session_event(key, payload)
+            try:
+                ev = schemas.SessionEvent.FromString(payload)
+            except DecodeError:
+                pass  # quarantined by the writer
+            if ev is not None and ev.kind == schemas.SessionEvent.START:
+                # A session's devices, and its session key, count from their first
+                # sequence number again: the START itself is the first of its key.
+                for st in self._writer.streams:
+                    if st.key.startswith(f"pbd/{ev.rig}/"):
+                        st.restart()
+        self._writer.write_to(ch, payload, log_ns, seq, stamp)
+        if ev is not None:
+            self._on_session_event(key, ev)
 
-    def _on_session_event(self, key: str, payload: bytes) -> None:
-        try:
-            ev = schemas.SessionEvent.FromString(payload)
-        except DecodeError:
-            return  # already quarantined by the writer
+    def _on_session_event(self, key: str, ev: schemas.SessionEvent) -> None:
         assert self._writer is not None
         ident = (ev.rig, ev.session_id, ev.anchor_unix_ns)
         if ev.kind == schemas.SessionEvent.START:
             self._sessions[ident] = {"rig": ev.rig, "session_id": ev.session_id,
                                      "anchor_unix_ns": ev.anchor_unix_ns, "stopped": False}
             self._writer.add_metadata("session", metadata_json(_session_fields(ev)))
-            info = self._query(f"{key.rsplit('/', 1)[0]}/@info/session")
-            truth = (info or {}).get("sim_ground_truth")
-            if isinstance(truth, dict):
-                self._writer.add_metadata("sim_ground_truth", metadata_json(truth))
+            # Asked off this thread, and filed when answered (_file_answers): a query here
+            # stalled the writer up to 0.8 s per START under ten rigs (bench/soak.py).
+            prefix = key.rsplit("/", 1)[0]
+            truth = (f"{prefix}/@info/session", f"{ev.session_id}@{ev.anchor_unix_ns}")
+            self._asks.ask(*truth)
+            self._truths.append(truth)
+            for device in DEVICES:  # the first samples find their channel metadata asked
+                if (ev.rig, device) not in self._device_info:
+                    self._asks.ask(f"{prefix}/@info/{device}")
         elif ev.kind == schemas.SessionEvent.STOP:
             # Per session: several rigs into one recorder, or one rig's sessions in turn,
             # each announce their own counts; keys are per rig, a rig's sessions add up.
@@ -322,6 +341,20 @@ class Capture:
             if ev.note:
                 entry["note"] = ev.note
             self._stop_seen_at = time.monotonic()
+
+    def _file_answers(self, wait_s: float) -> None:
+        """File the ground truth of each session whose @info/session has answered (waiting
+        up to ``wait_s`` for those still asked)."""
+        assert self._writer is not None
+        waiting = []
+        for truth in self._truths:
+            if not self._asks.done(*truth, wait_s):
+                waiting.append(truth)
+                continue
+            data = (self._asks.answer(*truth, 0.0) or {}).get("sim_ground_truth")
+            if isinstance(data, dict):
+                self._writer.add_metadata("sim_ground_truth", metadata_json(data))
+        self._truths = waiting
 
     def _stop_drained(self, now: float) -> bool:
         """Every session this recorder saw start has stopped, and what their STOPs announced
@@ -357,7 +390,7 @@ class Capture:
             return {}
         _, rig, device, stream = parts
         if (rig, device) not in self._device_info:
-            info = self._query(f"pbd/{rig}/@info/{device}") or {}
+            info = self._asks.answer(f"pbd/{rig}/@info/{device}") or {}
             self._device_info[rig, device] = info
             if info and self._writer is not None:
                 first = all(r == rig for r, d in self._device_info if d == device)
@@ -370,17 +403,6 @@ class Capture:
             meta.update(streams.get(stream, {}))
         return metadata_json(meta)
 
-    def _query(self, selector: str) -> dict[str, object] | None:
-        try:
-            for reply in self.session.get(selector, timeout=INFO_TIMEOUT_S):
-                if reply.ok is not None:
-                    data = json.loads(reply.ok.payload.to_bytes())
-                    if isinstance(data, dict):
-                        return data
-        except (zenoh.ZError, ValueError):
-            return None
-        return None
-
     def _fail(self, exc: OSError) -> None:
         self._error = RecordingError(
             f"writing {self.cfg.out} failed: {exc.strerror or exc}; what was flushed before "
@@ -390,6 +412,56 @@ class Capture:
 
 
 _SESSION_ENCODING = schemas.encoding_for(schemas.SessionEvent)
+
+
+DEVICES = ("ft", "mocap", "tactile", "kinect", "robot")
+
+
+class _Asks:
+    """``@info`` queries off the writer thread: each asked once, its first JSON object
+    answer kept. ``tag`` tells apart asks of one selector at different times (one
+    session's ground truth from the next's)."""
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self._session = session
+        self._lock = threading.Lock()
+        self._done: dict[tuple[str, str], threading.Event] = {}
+        self._answers: dict[tuple[str, str], dict[str, object]] = {}
+
+    def ask(self, selector: str, tag: str = "") -> threading.Event:
+        ident = (selector, tag)
+        with self._lock:
+            if ident in self._done:
+                return self._done[ident]
+            done = self._done[ident] = threading.Event()
+
+        def on_reply(reply: zenoh.Reply) -> None:
+            if reply.ok is None:
+                return
+            try:
+                data = json.loads(reply.ok.payload.to_bytes())
+            except ValueError:
+                return
+            if isinstance(data, dict):
+                with self._lock:
+                    self._answers.setdefault(ident, data)
+
+        try:
+            self._session.get(selector, zenoh.handlers.Callback(on_reply, done.set),
+                              timeout=INFO_TIMEOUT_S)
+        except zenoh.ZError:
+            done.set()
+        return done
+
+    def done(self, selector: str, tag: str = "", wait_s: float = 0.0) -> bool:
+        return self.ask(selector, tag).wait(wait_s)
+
+    def answer(self, selector: str, tag: str = "",
+               wait_s: float = INFO_TIMEOUT_S) -> dict[str, object] | None:
+        """The answer, waiting up to ``wait_s`` (plus the query's own timeout's margin)."""
+        self.ask(selector, tag).wait(wait_s + 0.5)
+        with self._lock:
+            return self._answers.get((selector, tag))
 
 
 class _Liveliness:

@@ -19,6 +19,8 @@ from recorder.taps import fit_pulse, pulse_sigmas, pulse_times
 
 __all__ = ["fit_clocks", "skeleton_clock"]
 
+_MIN_PATH_S = 1.0  # the shortest hand path the skeleton's clock is registered on, s
+
 
 def fit_clocks(signals: dict[str, TapSignal], taps: dict[str, ChannelTaps], ref: str
                ) -> dict[str, ChannelClock]:
@@ -85,16 +87,21 @@ def skeleton_clock(rec: RecordingArrays, sig: TapSignal, clocks: dict[str, Chann
     j = sk.joint_names.index("hand_right") if "hand_right" in sk.joint_names else None
     if j is None:
         raise AlignmentError(f"{where}: channel kinect has no hand_right joint to time taps")
-    tm = clocks["mocap"].to_common(hand.stamp_ns)
-    order = np.argsort(tm)
-    tm, pm = tm[order], hand.translation_m[order]
+    # Both hand paths in time order, without samples that are NaN or repeat a time: the
+    # registration interpolates and differentiates them.
+    tm, pm = _path(clocks["mocap"].to_common(hand.stamp_ns), hand.translation_m)
     keep = (sk.state[:, j] == 2) & np.isfinite(sk.position_m[:, j]).all(axis=1)
     tk = (sk.stamp_ns - sig.origin_ns).astype(np.float64) * 1e-9  # device clock, s
-    pk = sk.position_m[:, j]
-    if keep.sum() < 30:
-        raise AlignmentError(f"{where}: channel kinect tracks the hand in only {keep.sum()} "
+    tk, pk = _path(tk[keep], sk.position_m[keep, j])
+    if len(tk) < 30:
+        raise AlignmentError(f"{where}: channel kinect tracks the hand in only {len(tk)} "
                              "frames")
-    zero = registration.coarse_lag(tm, pm, tk[keep], pk[keep])  # device time at common t = 0, s
+    for name, t in (("kinect", tk), ("mocap", tm)):
+        if len(t) < 30 or t[-1] - t[0] < _MIN_PATH_S:
+            raise AlignmentError(f"{where}: channel {name}: the hand path spans "
+                                 f"{t[-1] - t[0] if len(t) else 0.0:.3g} s in {len(t)} "
+                                 f"valid samples; too little to time the skeleton")
+    zero = registration.coarse_lag(tm, pm, tk, pk)  # device time at common t = 0, s
     spec = PULSE_SPECS["kinect"]
     pulses, common = [], []
     for t_ref in ref.pulses_s:
@@ -113,9 +120,8 @@ def skeleton_clock(rec: RecordingArrays, sig: TapSignal, clocks: dict[str, Chann
     zero_s, rate, method = tap_zero, 1.0, "taps"
     sigma_s = float(1.0 / np.sqrt(np.sum(w)))
     if params.refine_skeleton:
-        fit = registration.register(tk[keep] - tap_zero, pk[keep], tm, pm,
-                                    params.skeleton_drift_prior_ppm)
-        if fit is not None:
+        fit = registration.register(tk - tap_zero, pk, tm, pm, params.skeleton_drift_prior_ppm)
+        if fit is not None and np.isfinite(fit).all() and fit[1] > -1.0:
             shift, gain, sigma_s = fit  # common t = (device t − tap_zero)·(1 + gain) + shift
             zero_s, rate, method = tap_zero - shift / (1.0 + gain), 1.0 / (1.0 + gain), \
                 "taps+trajectory"
@@ -132,3 +138,10 @@ def skeleton_clock(rec: RecordingArrays, sig: TapSignal, clocks: dict[str, Chann
         offset_sigma_s=float(np.hypot(sigma_s, clocks["mocap"].offset_sigma_s)),
     )
 
+
+def _path(t: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Samples (t s, p (n, 3)) sorted by time, without non-finite ones or repeated times."""
+    ok = np.isfinite(t) & np.isfinite(p).all(axis=1)
+    t, p = t[ok], p[ok]
+    t, first = np.unique(t, return_index=True)  # sorted; the first sample of each time
+    return t, p[first]

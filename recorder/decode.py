@@ -44,6 +44,7 @@ def decode_payloads(
     msgs, ok = p.parse(cls, np.arange(len(p)))
     return _events(topic, receive_ns[ok], msgs), len(p) - len(ok)
 
+_INT64_MIN, _INT64_MAX = -(2**63), 2**63 - 1
 _BLOCK = 1 << 14  # rows per block: keeps the payloads and temporaries in cache
 _SIDE_BY_SIDE_MAX = 1 << 26  # bytes
 
@@ -122,9 +123,16 @@ def _poses(topic: str, receive_ns: np.ndarray, p: Payloads) -> tuple[Poses, int]
     (ok, stamp, translation, rotation), msgs, rows = _fast_then_protobuf(
         p, pbwire.poses_fast, FrameTransform)
     if len(rows):
+        # A stamp beyond int64 ns (a damaged seconds field) is no stamp: the row does not
+        # decode, as the fast path leaves such rows to this one.
+        stamps = [m.timestamp.seconds * 1_000_000_000 + m.timestamp.nanos for m in msgs]
+        fits = [_INT64_MIN <= v <= _INT64_MAX for v in stamps]
+        if not all(fits):
+            msgs = [m for m, f in zip(msgs, fits, strict=True) if f]
+            stamps = [v for v, f in zip(stamps, fits, strict=True) if f]
+            rows = rows[np.asarray(fits, dtype=bool)]
         n = len(msgs)
-        stamp[rows] = np.fromiter(
-            (m.timestamp.seconds * 1_000_000_000 + m.timestamp.nanos for m in msgs), np.int64, n)
+        stamp[rows] = np.fromiter(stamps, np.int64, n)
         t = [m.translation for m in msgs]
         q = [m.rotation for m in msgs]
         translation[rows] = np.array([(v.x, v.y, v.z) for v in t], dtype=np.float64).reshape(n, 3)
@@ -204,7 +212,8 @@ def _skeleton(
     n_joints = max([len(names), *count[ok].tolist(), *(len(m.joints) for m in msgs)])
     position = np.full((len(ok), n_joints, 3), np.nan)
     state = np.zeros((len(ok), n_joints), dtype=np.int8)
-    for j, (at, xyz, st) in enumerate(joints):
+    # Joints past n_joints belong only to rows that did not decode (count[ok] bounds it).
+    for j, (at, xyz, st) in enumerate(joints[:n_joints]):
         fast = ok[at]
         position[at[fast], j] = xyz[fast]
         state[at[fast], j] = st[fast]

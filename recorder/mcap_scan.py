@@ -48,6 +48,9 @@ _CHANNEL_AT, _SEQUENCE_AT, _LOG_TIME_AT, _PUBLISH_TIME_AT, _PAYLOAD_AT = 9, 11, 
 _HEAD = _PAYLOAD_AT
 _MESSAGE_FIXED = _HEAD - 9  # what the record length counts before the payload
 _NEVER = np.iinfo(np.int64).max
+# The largest uncompressed size a chunk may claim: 64 MiB, or 1024 times its compressed
+# length (zstd's ratio on a real chunk is far below; the writers' chunks are 256 KiB–1 MiB).
+_CHUNK_FLOOR, _CHUNK_RATIO = 1 << 26, 1024
 
 
 class Opcode(IntEnum):
@@ -439,7 +442,9 @@ def _heads(buf: bytes | memoryview, positions: np.ndarray) -> np.ndarray | None:
     u8 = np.frombuffer(buf, dtype=np.uint8)
     if not len(positions):
         return np.zeros((0, _HEAD), dtype=np.uint8)
-    if positions[0] < 0 or positions[-1] > len(u8) - _HEAD:
+    # min and max, not the ends: offsets from a damaged message index need not be sorted
+    # once read as int64 (an offset of 2**63 or more turns negative).
+    if positions.min() < 0 or positions.max() > len(u8) - _HEAD:
         return None
     return sliding_window_view(u8, _HEAD)[positions]
 
@@ -486,9 +491,33 @@ def _chunk_payload(data: bytes, body: int, end: int) -> tuple[str, int, int, int
     return compression, pos, n, size
 
 
+def implausible_chunk(compression: str, data: bytes | memoryview, size: int) -> str | None:
+    """Why a chunk's sizes cannot be right, or None: decompressing allocates what its record
+    (``size``, bytes uncompressed) or its zstd/lz4 frame header claims, so a damaged size
+    field would ask for terabytes or overflow a C size."""
+    if size > max(_CHUNK_FLOOR, _CHUNK_RATIO * len(data)):
+        return f"{compression} chunk of {len(data)} bytes claims {size} bytes uncompressed"
+    try:
+        if compression == "zstd":
+            claimed = zstandard.get_frame_parameters(data).content_size
+            unknown = zstandard.CONTENTSIZE_UNKNOWN
+        elif compression == "lz4" and lz4_frame is not None:
+            claimed, unknown = lz4_frame.get_frame_info(data)["content_size"], 0
+        else:
+            return None
+    except (zstandard.ZstdError, RuntimeError) as exc:
+        return f"{compression} chunk does not decompress: {exc}"
+    if claimed not in (unknown, size):
+        return f"{compression} chunk's frame holds {claimed} bytes, its record says {size}"
+    return None
+
+
 def _decompress(compression: str, data: memoryview, size: int) -> bytes:
     if compression == "":
         return bytes(data)
+    why = implausible_chunk(compression, data, size)
+    if why is not None:
+        raise _Corrupt(why)
     try:
         if compression == "zstd":
             return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)

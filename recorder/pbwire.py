@@ -20,6 +20,7 @@ from recorder.mcap_scan import byte_view
 __all__ = ["floats", "joined", "poses_fast", "skeleton_fast", "tactile_fast", "wrench_fast"]
 
 _STOP_BITS = np.uint64(0x8080808080808080)
+_SECONDS_SAFE = (2**63 - 2**31) // 1_000_000_000  # |s| · 1e9 + nanos < 2**63 below this
 
 # ForceTorque after stamp_ns and seq: force_x..torque_z (fields 3..8), tag byte + 8 bytes each.
 _WRENCH_TAIL = 6 * 9
@@ -120,6 +121,9 @@ def poses_fast(u8: np.ndarray, start: np.ndarray, end: np.ndarray
     ok &= ok_s & (_byte(u8, pos) == 0x10)
     nanos, pos, ok_n = _varint(u8, pos + 1)
     ok &= ok_n & (nanos < 2**31) & (pos == start + 2 + ts_len)
+    # seconds × 1e9 + nanos must fit int64 ns; rows near the edge go to protobuf's path,
+    # which checks them exactly.
+    ok &= (seconds.view(np.int64) >= -_SECONDS_SAFE) & (seconds.view(np.int64) <= _SECONDS_SAFE)
     tail = end - _POSE_TAIL
     ok &= _same_frame_ids(u8, pos, tail, ok)
     rows = _rows(u8, tail, _POSE_TAIL)

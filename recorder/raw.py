@@ -49,8 +49,10 @@ class StreamStats:
 
     def account(self, seq: int, log_ns: int | None = None) -> None:
         """Count ``seq`` (received at ``log_ns``) against the expected next sequence number."""
-        if self.last_seq is None:
+        if self.first_seq is None:
             self.first_seq = seq
+        if self.last_seq is None:
+            pass
         elif seq > self.last_seq + 1:
             self.gaps += seq - self.last_seq - 1
             if log_ns is not None:
@@ -60,6 +62,10 @@ class StreamStats:
             return
         self.last_seq = seq
         self.last_log_ns = log_ns
+
+    def restart(self) -> None:
+        """A new session: its device counts from its own first sequence number again."""
+        self.last_seq = self.last_log_ns = None
 
     def _keep_span(self, first: int, last: int, after_ns: int, before_ns: int) -> None:
         span = (last - first + 1, first, last, after_ns, before_ns)

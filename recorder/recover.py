@@ -7,17 +7,21 @@ those are written again into a well-formed file with the statistics recomputed.
 
 from __future__ import annotations
 
+import os
 import struct
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import IO, BinaryIO, cast
 
+import zstandard
 from mcap.exceptions import McapError
-from mcap.records import Attachment, Channel, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
+from mcap.records import Attachment, Channel, Chunk, McapRecord, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
 from recorder.errors import NotARecordingError
+from recorder.mcap_scan import implausible_chunk
 from recorder.raw import StreamStats, metadata_json
 
 
@@ -34,17 +38,52 @@ class RecoverReport:
     streams: list[StreamStats] = field(default_factory=list)
 
 
+# What a damaged record raises inside mcap's reader: a bad length (struct, EOF, a size no C
+# int holds), text that is not UTF-8, a chunk that does not decompress (zstd; lz4 raises
+# RuntimeError).
+_DAMAGE = (McapError, EOFError, struct.error, ValueError, OverflowError, zstandard.ZstdError,
+           RuntimeError)
+
+
 def iter_records(path: Path, report: RecoverReport) -> Iterator[object]:
-    """Every complete record of ``path`` in file order; a cut ends the iteration quietly."""
+    """Every complete record of ``path`` in file order; a cut or a damaged record ends the
+    iteration quietly, with ``report.truncated`` and the reason set."""
     try:
         with open(path, "rb") as f:
-            reader = StreamReader(f, skip_magic=False)
+            size = os.fstat(f.fileno()).st_size
+            reader = StreamReader(cast(IO[bytes], _Clamped(f, size)), skip_magic=False,
+                                  emit_chunks=True, record_size_limit=max(size, 1))
             try:
-                yield from reader.records
-            except (McapError, EOFError, struct.error, ValueError) as exc:
+                for record in reader.records:
+                    if isinstance(record, Chunk):
+                        yield from _chunk_records(record)
+                    else:
+                        yield record
+            except _DAMAGE as exc:
                 report.truncated, report.reason = True, f"{type(exc).__name__}: {exc}"
     except OSError as exc:
         raise NotARecordingError(f"cannot read {path}: {exc.strerror or exc}") from exc
+
+
+def _chunk_records(chunk: Chunk) -> list[McapRecord]:
+    why = implausible_chunk(chunk.compression, chunk.data, chunk.uncompressed_size)
+    if why is not None:
+        raise ValueError(why)
+    return breakup_chunk(chunk)
+
+
+class _Clamped:
+    """A file whose reads never ask for more than it holds: a damaged length field then
+    reads what is there instead of allocating the terabytes it claims (a buffered read
+    allocates what it is asked for first)."""
+
+    def __init__(self, f: BinaryIO, size: int) -> None:
+        self._f, self._left = f, size
+
+    def read(self, n: int = -1) -> bytes:
+        data = self._f.read(self._left if n < 0 else min(n, self._left))
+        self._left -= len(data)
+        return data
 
 
 _MAGIC = b"\x89MCAP0\r\n"

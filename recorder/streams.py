@@ -11,7 +11,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from recorder.alignment import AlignParams, ChannelClock
+from recorder.alignment import AlignmentError, AlignParams, ChannelClock
 from recorder.arrays import RecordingArrays
 from recorder.resample import (
     cap_angle,
@@ -21,6 +21,7 @@ from recorder.resample import (
     resample_rotation,
     sign_continuity,
 )
+from recorder.tap_search import MAX_SPAN_S
 
 __all__ = ["derived_signals", "resample_streams"]
 
@@ -50,7 +51,9 @@ def resample_streams(
         order = np.argsort(t, kind="stable")
         t_src[name] = t[order]
         sources[name] = (channel, stamp, values[order], sources[name][3])
-    grid = grid_over([(float(t[0]), float(t[-1])) for t in t_src.values()])
+    spans = {name: (float(t[0]), float(t[-1])) for name, t in t_src.items()}
+    _check_union(spans, str(rec.path))
+    grid = grid_over(list(spans.values()))
     streams: dict[str, np.ndarray] = {"grid_over": grid}
     valid: dict[str, np.ndarray] = {}
     def one(name: str) -> tuple[np.ndarray, np.ndarray]:
@@ -74,6 +77,20 @@ def resample_streams(
         streams[name] = out
         valid[name] = ok
     return streams, valid, t_src
+
+
+def _check_union(spans: dict[str, tuple[float, float]], where: str) -> None:
+    """The grid covers every stream: refuse streams that lie more than a day apart on the
+    common clock (a stream whose stamps are not on its channel's clock: the mocap bodies
+    share one fit), naming the earliest and the latest."""
+    first = min(spans, key=lambda n: spans[n][0])
+    last = max(spans, key=lambda n: spans[n][1])
+    width = spans[last][1] - spans[first][0]
+    if not width <= MAX_SPAN_S:
+        raise AlignmentError(
+            f"{where}: streams {first} (from {spans[first][0]:.6g} s) and {last} (to "
+            f"{spans[last][1]:.6g} s) lie {width:.3g} s apart on the common clock, more than "
+            f"a day; their device stamps are not on one clock")
 
 
 def derived_signals(rec: RecordingArrays, streams: dict[str, np.ndarray],

@@ -119,18 +119,62 @@ def channel_signals(rec: RecordingArrays) -> dict[str, TapSignal]:
         found = ", ".join(sorted(rec.messages)) or "none"
         raise AlignmentError(
             f"{where}: channel {', '.join(missing)} missing (found streams: {found})")
+    for channel, stream, stamps in _resampled(rec):
+        _check_stamps(where, channel, stream, np.asarray(stamps, dtype=np.int64))
     raw = tap_signals(rec)
     if rec.skeleton is not None and "kinect" not in raw:
         raise AlignmentError(f"{where}: channel kinect has none of the joints {ARM_JOINTS}")
     out: dict[str, TapSignal] = {}
     for channel, (stamp_ns, x) in raw.items():
         stamp_ns = np.asarray(stamp_ns, dtype=np.int64)
-        if len(stamp_ns) < 16:
-            raise AlignmentError(f"{where}: channel {channel} has only {len(stamp_ns)} samples")
         order = np.argsort(stamp_ns, kind="stable")
         out[channel] = TapSignal(channel, stamp_ns[order], int(stamp_ns[order][0]),
                                np.asarray(x, dtype=np.float64)[order])
     return out
+
+
+MIN_SAMPLES = 16  # a stream with fewer cannot be timed or resampled
+MAX_SPAN_S = 86_400.0  # a day: one device's stamps spanning more hold a damaged stamp
+# A uniform grid at a stream's median sample period may hold this many times its samples
+# (plus GRID_SLACK points): a stream most of whose stamps repeat, or a few stamps far apart,
+# would otherwise ask for a grid of billions of points.
+GRID_PER_SAMPLE, GRID_SLACK = 4, 100_000
+
+
+def _resampled(rec: RecordingArrays) -> list[tuple[str, str, np.ndarray]]:
+    """(channel, stream, device stamps) of every stream the aligner times or resamples."""
+    out = []
+    if rec.wrench is not None:
+        out.append(("ft", "wrench", rec.wrench.stamp_ns))
+    for body in ("cap", "hand"):
+        if body in rec.poses:
+            out.append(("mocap", body, rec.poses[body].stamp_ns))
+    if rec.tactile is not None:
+        out.append(("tactile", "glove", rec.tactile.stamp_ns))
+    if rec.skeleton is not None:
+        out.append(("kinect", "skeleton", rec.skeleton.stamp_ns))
+    return out
+
+
+def _check_stamps(where: str, channel: str, stream: str, stamp_ns: np.ndarray) -> None:
+    """Refuse, naming the stream, device stamps that cannot be put on a grid: too few, a
+    span beyond a day, or a median period that would need a grid far larger than the
+    stream."""
+    n = len(stamp_ns)
+    name = f"channel {channel} ({stream})"
+    if n < MIN_SAMPLES:
+        raise AlignmentError(f"{where}: {name} has only {n} samples; at least {MIN_SAMPLES} "
+                             f"are needed")
+    ordered = np.sort(stamp_ns)
+    span_s = (int(ordered[-1]) - int(ordered[0])) * 1e-9  # Python ints: no int64 wrap
+    if span_s > MAX_SPAN_S:
+        raise AlignmentError(f"{where}: {name}: device stamps span {span_s:.3g} s, more than "
+                             f"a day; a stamp is damaged or the clock was reset")
+    period_s = float(np.median(np.diff(ordered))) * 1e-9
+    if period_s <= 0 or span_s / period_s > GRID_PER_SAMPLE * n + GRID_SLACK:
+        raise AlignmentError(f"{where}: {name}: {n} samples over {span_s:.3g} s with a median "
+                             f"period of {period_s:.3g} s; most device stamps repeat or are "
+                             f"damaged")
 
 
 @dataclass(frozen=True)

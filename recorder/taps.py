@@ -85,6 +85,8 @@ def pulse_candidates(
     if len(t_s) < 8:
         return np.empty(0), np.empty(0), float("nan")
     dt = float(np.median(np.diff(t_s)))
+    if not dt > 0:  # most samples share a time: no uniform grid to look on
+        return np.empty(0), np.empty(0), float("nan")
     grid = np.arange(t_s[0], t_s[-1], dt)
     xg = np.interp(grid, t_s, x)
     # Matched smoothing by the narrowest tap shape lifts pulses out of white noise.

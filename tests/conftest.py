@@ -17,6 +17,7 @@ import sys
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -289,3 +290,38 @@ def trained_mimesis(tmp_path_factory: pytest.TempPathFactory) -> TrainedMimesis:
     res = run_cli("train", "boxes", str(raw), "--out", str(model))
     assert res.returncode == 0, f"pbdlab train boxes: {res.stderr[-2000:]}"
     return TrainedMimesis(raw, model, held, res.stdout)
+
+
+def rewrite_mcap(src: Path, dst: Path, *, edit: Any = None, **writer_kw: Any) -> Path:
+    """``src``'s schemas, channels, messages and metadata written again through mcap's
+    reference writer (``writer_kw``: its chunking and compression); ``edit(i, channel,
+    data)`` may change the i-th message's bytes."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    with open(src, "rb") as f:
+        reader = make_reader(f)
+        header = reader.get_header()
+        metadata = [(m.name, dict(m.metadata)) for m in reader.iter_metadata()]
+        rows = list(reader.iter_messages(log_time_order=False))
+    with open(dst, "wb") as out:
+        w = Writer(out, **writer_kw)
+        w.start(profile=header.profile, library=header.library)
+        schemas: dict[int, int] = {}
+        channels: dict[int, int] = {}
+        for name, meta in metadata:
+            w.add_metadata(name, meta)
+        for i, (schema, channel, msg) in enumerate(rows):
+            if schema is not None and schema.id not in schemas:
+                schemas[schema.id] = w.register_schema(schema.name, schema.encoding,
+                                                       schema.data)
+            if channel.id not in channels:
+                channels[channel.id] = w.register_channel(
+                    channel.topic, channel.message_encoding,
+                    schemas.get(channel.schema_id, 0), dict(channel.metadata))
+            data = msg.data if edit is None else edit(i, channel, msg.data)
+            w.add_message(channels[channel.id], msg.log_time, data, msg.publish_time,
+                          msg.sequence)
+        w.finish()
+    return dst
+

@@ -22,7 +22,15 @@ from learning.arm_angles import ANGLE_NAMES
 from learning.motion_words import GRAMMAR
 from services.api.app import ServiceConfig, create_app
 from services.api.client import ApiError, Client
-from tests.conftest import Procs, TrainedMimesis, call_cli, fuzz, last_line, start_service
+from tests.conftest import (
+    Procs,
+    TrainedMimesis,
+    call_cli,
+    fuzz,
+    last_line,
+    rewrite_mcap,
+    start_service,
+)
 
 MIX = {"small": 0.3, "big": 0.7}
 # Thesis Table 5.1: coefficient of the small box, effect (box size lifted, cm).
@@ -200,36 +208,21 @@ def _with_a_late_stamp(src: Path, dst: Path, late_s: float) -> Path:
     """``src`` rewritten message by message with its last skeleton frame's device stamp
     moved ``late_s`` later (a garbled stamp)."""
     from mcap.reader import make_reader
-    from mcap.writer import Writer
 
     from schemas.skeleton_pb2 import SkeletonFrame
 
-    with src.open("rb") as f, dst.open("wb") as out:
-        reader, writer = make_reader(f), Writer(out)
-        writer.start()
-        messages = list(reader.iter_messages())
-        last = max(i for i, (_, c, _) in enumerate(messages) if c.topic.endswith("/skeleton"))
-        schemas: dict[int, int] = {}
-        channels: dict[int, int] = {}
-        for i, (schema, channel, message) in enumerate(messages):
-            if schema is not None and schema.id not in schemas:
-                schemas[schema.id] = writer.register_schema(schema.name, schema.encoding,
-                                                            schema.data)
-            if channel.id not in channels:
-                channels[channel.id] = writer.register_channel(
-                    channel.topic, channel.message_encoding,
-                    schemas.get(channel.schema_id, 0), channel.metadata)
-            data = message.data
-            if i == last:
-                frame = SkeletonFrame.FromString(data)
-                frame.stamp_ns += int(late_s * 1e9)
-                data = frame.SerializeToString()
-            writer.add_message(channels[channel.id], message.log_time, data,
-                               message.publish_time, message.sequence)
-        for md in reader.iter_metadata():
-            writer.add_metadata(md.name, md.metadata)
-        writer.finish()
-    return dst
+    with src.open("rb") as f:
+        topics = [c.topic for _, c, _ in make_reader(f).iter_messages(log_time_order=False)]
+    last = max(i for i, t in enumerate(topics) if t.endswith("/skeleton"))
+
+    def garble(i: int, _channel: object, data: bytes) -> bytes:
+        if i != last:
+            return data
+        frame = SkeletonFrame.FromString(data)
+        frame.stamp_ns += int(late_s * 1e9)
+        return frame.SerializeToString()
+
+    return rewrite_mcap(src, dst, edit=garble)
 
 
 def test_a_recording_with_a_garbled_stamp_is_refused_before_it_is_put_on_a_grid(

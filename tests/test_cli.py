@@ -59,7 +59,8 @@ def bad_files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     bottle_kind = write_artifact(root / "bottle_model", kind="bottle", version=1,
                                  arrays={"x": np.zeros(3)}, info={})
     tampered = write_artifact(root / "tampered", kind="grasp", version=GRASP_VERSION,
-                              arrays={"x": np.zeros(3)}, info={})
+                              arrays={"x": np.zeros(3)},
+                              info={"object": {}, "hand_urdf_sha256": "0" * 64})
     with open(tampered / "arrays.npz", "r+b") as f:
         f.seek(-30, 2)
         f.write(b"\x00" * 8)

@@ -18,9 +18,9 @@ from dataclasses import dataclass
 import httpx
 import pytest
 
+from bench.netns import NetnsPair, netns_pair, unusable_reason
 from services.api.server import serve_command, wait_until_up
 from tests.conftest import REPO, Procs, free_port
-from bench.netns import NetnsPair, netns_pair, unusable_reason
 
 MODELS = REPO / "tests" / "data" / "regress" / "models"  # bottle, boxes, grasp (read only)
 TOKEN = "s3cret-t0ken"

@@ -24,9 +24,9 @@ from typing import Any
 
 import pytest
 
+from bench.netns import NetnsPair, netns_pair, unusable_reason
 from services.zenoh_certs import CertRequest, make_certs
 from tests.conftest import REPO
-from bench.netns import NetnsPair, netns_pair, unusable_reason
 
 CONFIGS = REPO / "configs" / "zenoh"
 PORT = 7447  # every namespace pair is a network of its own: its ports are all free

@@ -12,6 +12,7 @@ import copy
 import functools
 import json
 import math
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -60,6 +61,8 @@ def object_spec(*, name: str | None = None, superquadric: tuple[float, ...] | No
             return ObjectSpec("superquadric", tuple(v[:3]), exponents=(v[3], v[4]))
         if compound is not None:
             path = compound_path(compound) if compound in COMPOUNDS else Path(compound)
+            doc = _read_object(path)
+            _primitives(doc, str(path))  # the one-line refusals of compound_planner
             return compound_spec(path)
     except PbdlabError:
         raise
@@ -143,13 +146,55 @@ class CompoundPlanner:
 def combine(doc: Any, models: dict[str, Any], where: str = "object") -> Any:
     """The compound object ``doc`` (its JSON, parsed) planned with the primitives' fitted
     grasp models, by primitive name (Eq. 3.29); no retraining."""
+    return _combined(_primitives(doc, where), models, where)
+
+
+def _read_object(path: Path) -> Any:
+    """An object file's JSON, or one line naming the file and what is wrong."""
+    try:
+        return json.loads(Path(path).read_text())
+    except OSError as exc:
+        raise ParameterError(f"{path}: {exc.strerror or exc}") from None
+    except RecursionError:
+        raise ParameterError(f"{path}: not valid JSON (nested too deeply)") from None
+    except ValueError as exc:  # JSONDecodeError, UnicodeDecodeError
+        raise ParameterError(f"{path}: {exc}") from None
+
+
+def _primitives(doc: Any, where: str) -> list[Any]:
+    """The primitives of a compound object's parsed JSON; one line naming ``where`` and the
+    field when it is not one."""
     from learning.superquadric import parse_compound
 
+    huge = _too_large(doc)
+    if huge is not None:
+        raise ParameterError(f"{where}: {huge}: a number too large for a float")
     try:
-        prims = parse_compound(doc)
+        return parse_compound(doc)
     except ValueError as exc:
-        raise ParameterError(f"{where}: {exc}") from None
-    return _combined(prims, models, where)
+        raise ParameterError(f"{where}: {_printable(str(exc))}") from None
+
+
+def _printable(text: str) -> str:
+    """``text`` on one line: a field name from the file may hold a newline."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+
+
+def _too_large(doc: Any) -> str | None:
+    """Where the first integer that no float holds sits in ``doc`` (``primitives[0].a[1]``),
+    or None: JSON has no size limit, and converting one raises OverflowError."""
+    stack: list[tuple[str, Any]] = [("", doc)]
+    while stack:
+        where, value = stack.pop()
+        if isinstance(value, int) and not isinstance(value, bool) \
+                and abs(value) > sys.float_info.max:
+            return where or "the document"
+        if isinstance(value, dict):
+            stack += [(f"{where}.{k}" if where else str(k), v)
+                      for k, v in reversed(list(value.items()))]
+        elif isinstance(value, list):
+            stack += [(f"{where}[{i}]", v) for i, v in reversed(list(enumerate(value)))]
+    return None
 
 
 @functools.cache
@@ -172,23 +217,19 @@ def _combined(prims: list[Any], models: dict[str, Any], where: str) -> Any:
     if missing:
         raise ParameterError(f"{where}: no grasp model for primitive {missing[0]!r}")
     hand, fingers = hand_points()
-    return CompoundGraspModel(hand_points_m=hand, finger_points_m=fingers).fit(
-        prims, {n: models[n] for n in names})
+    try:
+        return CompoundGraspModel(hand_points_m=hand, finger_points_m=fingers).fit(
+            prims, {n: models[n] for n in names})
+    except ParameterError as exc:
+        raise ParameterError(f"{where}: {exc}") from None
 
 
 def compound_planner(object_path: Path, primitives: Path,
                      store: ModelStore = DEFAULT_STORE) -> CompoundPlanner:
     """Primitive models from ``primitives/<name>/`` combined for the compound object in
     ``object_path`` (Eq. 3.29); no retraining."""
-    from learning.superquadric import parse_compound
-
-    try:
-        doc = json.loads(Path(object_path).read_text())
-        prims = parse_compound(doc)
-    except OSError as exc:
-        raise ParameterError(f"{object_path}: {exc.strerror or exc}") from None
-    except ValueError as exc:
-        raise ParameterError(f"{object_path}: {exc}") from None
+    doc = _read_object(object_path)
+    prims = _primitives(doc, str(object_path))
     models = {}
     for name in sorted({p.name for p in prims}):
         folder = Path(primitives) / name
