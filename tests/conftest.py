@@ -260,8 +260,10 @@ def sphere_grasps(tmp_path_factory: pytest.TempPathFactory) -> SphereGrasps:
                    "--seed", "3", "--jobs", "1")
     assert res.returncode == 0, res.stderr
     assert "feasible grasps/s" in res.stdout
+    # K and σ given: tests of the planning scan run it themselves, smaller
+    # (tests/test_grasp_exec.py)
     res = call_cli("train", "grasp", "--data", str(data), "--out", str(model),
-                   "--components", "4")
+                   "--components", "4", "--sigma", "1")
     assert res.returncode == 0, res.stderr
     return SphereGrasps(data, model)
 

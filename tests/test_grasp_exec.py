@@ -107,3 +107,22 @@ def test_compound_with_an_unknown_primitive_is_refused_naming_it() -> None:
         compound_spec(doc)
     spec = compound_spec(doc, names={"cylinder9", "sphere1"})  # a caller's own primitives
     assert spec.parts[0].name == "cylinder9"
+
+
+def test_the_planning_scan_chooses_k_and_sigma_by_executed_plans(sphere_grasps) -> None:
+    from services.sim.grasp.data import read_dataset
+    from services.trainer.grasp import fit_grasp
+
+    ds = read_dataset(sphere_grasps.data)
+    fitted = fit_grasp(ds, [], select="planning", components=(2, 4), sigmas=(1.0, 0.5),
+                       queries=12, jobs=1)
+    scan = fitted.report["selection"]
+    assert scan["by"] == "planning"
+    assert sorted(scan["components"]) == [2, 4] and sorted(scan["sigmas"]) == [0.5, 1.0]
+    rates = np.asarray(scan["force_closure_rate"], dtype=float)
+    assert rates.shape == (2, 2) and ((rates >= 0) & (rates <= 1)).all()
+    k, sigma = scan["chosen"]["components"], scan["chosen"]["sigma"]
+    assert fitted.report["sigma"] == sigma and fitted.report["components"] <= k
+    # the chosen model plans most often force closure of every candidate scanned
+    assert rates.max() == rates[scan["components"].index(k), scan["sigmas"].index(sigma)]
+

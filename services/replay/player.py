@@ -20,7 +20,7 @@ import zenoh
 
 import schemas
 from recorder.capture import Filed
-from recorder.delivery import DeliveryError, await_filed, listening_recorders
+from recorder.delivery import ABSENT_S, DeliveryError, await_filed, listening_recorders
 from services.replay.schedule import NOT_AN_EVENT, ReplayConfig, ReplayError, Schedule
 from services.sensors.player import declare_publisher, reply_json, wait_matching
 
@@ -108,11 +108,12 @@ def _wait_subscribers(pubs: dict[tuple[str, str], zenoh.Publisher], timeout_s: f
 
 
 def _drain(session: zenoh.Session, baseline: dict[str, Filed],
-           sent: dict[str, int], timeout_s: float) -> None:
-    """Wait until each recorder of ``baseline`` still there filed ``sent`` more of the keys
-    it records (the rig's drain handshake)."""
+           sent: dict[str, int], timeout_s: float, absent_s: float | None = ABSENT_S) -> None:
+    """Wait until each recorder of ``baseline`` filed ``sent`` more of the keys it records
+    (the rig's drain handshake); one that does not answer, up to ``absent_s`` (None: not at
+    all, after a STOP, which a ``record --until-stop`` leaves on)."""
     try:
-        await_filed(session, baseline, sent, timeout_s, "replayed samples")
+        await_filed(session, baseline, sent, timeout_s, "replayed samples", absent_s=absent_s)
     except DeliveryError as exc:
         raise ReplayError(str(exc)) from None
 
@@ -252,12 +253,13 @@ class _Runner:
             self.open[w] = schemas.SessionEvent.FromString(self.payloads[i])
         elif kind == _STOP:
             self.open.pop(w, None)
-            self.base += self._drained()
+            self.base += self._drained(after_stop=True)
 
-    def _drained(self) -> int:
+    def _drained(self, after_stop: bool = False) -> int:
         """Run the drain handshake; the ns it took."""
         t0 = time.perf_counter_ns()
-        _drain(self.session, self.baseline, self.counts(), self.cfg.delivery_timeout_s)
+        _drain(self.session, self.baseline, self.counts(), self.cfg.delivery_timeout_s,
+               None if after_stop else ABSENT_S)
         return time.perf_counter_ns() - t0
 
     def close_sessions(self) -> None:
@@ -273,6 +275,7 @@ class _Runner:
         self.open.clear()
         self.res.published = self.counts()
         try:
-            _drain(self.session, self.baseline, self.res.published, INTERRUPT_DRAIN_S)
+            _drain(self.session, self.baseline, self.res.published, INTERRUPT_DRAIN_S,
+                   absent_s=None)
         except ReplayError:
             pass  # interrupted: what reached the recorders is what they keep
