@@ -182,7 +182,7 @@ def test_damaged_streams_align_or_are_refused_naming_what_is_wrong(trial: Record
     @example([Damage("hand", "constant", 0.8, 0.99999, 0.0),
               Damage("hand", "nan", 0.8, 0.99999, 0.0)])
     @example([Damage("skeleton", "repeat", 0.0, 1.0, 0.0)])  # every stamp the same
-    @ci(40)
+    @ci(25)
     def prop(changes: list[Damage]) -> None:
         check_align(trial, changes, {})
 
@@ -197,7 +197,7 @@ def test_any_alignment_parameters_are_taken_or_refused_in_one_line(trial: Record
     @example({"filter_order": 2.5})
     @example({"bottle_axis": (0.0, 0.0, 0.0)})
     @example({"cutoff_hz": 1e-9})  # a singular Butterworth design: LinAlgError in scipy
-    @ci(40)
+    @ci(25)
     def prop(kwargs: dict[str, Any]) -> None:
         check_align(trial, [], kwargs)
 

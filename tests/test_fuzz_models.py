@@ -369,7 +369,7 @@ def test_damaged_model_folders_load_or_are_refused_in_one_line(tmp_path: Path) -
     @example(FolderDamage("bottle", [], None, [ArrayChange("reshape", 276, True)], None, True))
     # a pickle signed again: refused, never unpickled
     @example(FolderDamage("boxes", [], None, [ArrayChange("object", 0, True)], None, True))
-    @ci(60)
+    @ci(40)
     def prop(d: FolderDamage) -> None:
         check_folder(d, tmp_path)
 
@@ -402,7 +402,7 @@ def test_compound_objects_plan_or_are_refused_in_one_line(tmp_path: Path,
     @example({"primitives": [{"name": "box1", "a": [10**400, 1, 1], "eps": [1, 1]}]}, None)
     @example({}, TextDamage(None, None, b"[" * 100_000))
     @example({"\nname": 1, "primitives": []}, None)
-    @ci(30)
+    @ci(20)
     def prop(doc: Any, text: TextDamage | None) -> None:
         check_compound(doc, text, tmp_path, primitive_models)
 

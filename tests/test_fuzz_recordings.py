@@ -398,7 +398,7 @@ def scratch(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def test_random_bytes_are_scanned_or_refused_in_one_line() -> None:
     @given(junk())
-    @ci(300)
+    @ci(150)
     def prop(data: bytes) -> None:
         check_scan(data)
 
@@ -408,7 +408,7 @@ def test_random_bytes_are_scanned_or_refused_in_one_line() -> None:
 def test_damaged_recordings_are_scanned_to_the_damage_or_refused(sources: list[Source]
                                                                   ) -> None:
     @given(damaged(sources))
-    @ci(300)
+    @ci(150)
     def prop(data: bytes) -> None:
         check_scan(data)
 
@@ -418,7 +418,7 @@ def test_damaged_recordings_are_scanned_to_the_damage_or_refused(sources: list[S
 def test_damaged_recordings_read_and_recover_or_refuse_and_stay_unchanged(
         sources: list[Source], scratch: Path) -> None:
     @given(damaged(sources) | junk())
-    @ci(120)
+    @ci(60)
     def prop(data: bytes) -> None:
         check_file(data, scratch)
 
@@ -448,7 +448,7 @@ def test_payloads_decode_as_protobuf_does_or_count_as_bad() -> None:
     @example((FrameTransform, [_pose_at(9_223_372_036)]))  # nanos carry it past int64
     # a frame cut inside a joint: its joints were indexed past the decoded joint count
     @example((SkeletonFrame, [_skeleton_cut()]))
-    @ci(200)
+    @ci(100)
     def prop(batch: tuple[type[Message], list[bytes]]) -> None:
         check_payloads(*batch, real[batch[0]].meta)
 

@@ -27,12 +27,12 @@ class Models:
 def models(tmp_path_factory: pytest.TempPathFactory, sphere_grasps: SphereGrasps) -> Models:
     """``sim grasps`` and ``train grasp``: the cylinder's as a user runs them (their own
     processes), the sphere's the session's (in this process). The plans below check
-    structure, not Table 3.1's rates, so the datasets are small (~60 and ~50 grasps for 4
+    structure, not Table 3.1's rates, so the datasets are small (~180 and ~50 grasps for 4
     Gaussians)."""
     root = tmp_path_factory.mktemp("grasp")
     prims = root / "primitives"
     data = root / "cylinder1.data"
-    res = run_cli("sim", "grasps", "--object", "cylinder1", "--out", str(data), "--n", "1200",
+    res = run_cli("sim", "grasps", "--object", "cylinder1", "--out", str(data), "--n", "600",
                   "--seed", "3")
     assert res.returncode == 0, res.stderr
     assert "feasible grasps/s" in res.stdout

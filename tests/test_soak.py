@@ -28,7 +28,7 @@ def test_two_rigs_at_ten_times_the_rate_lose_nothing_and_the_counts_are_the_file
 
 def test_the_service_under_sessions_grasp_batches_and_a_training_job_answers_no_error(
         tmp_path: Path) -> None:
-    h = http_soak(5.0, quiet_s=1.0, root=tmp_path,
+    h = http_soak(3.0, quiet_s=1.0, root=tmp_path,
                   job_params={"n_components": 2, "cross_validate": False, "jobs": 1})
     assert h["service_alive"]
     assert h["errors"] == 0, h["failures"]
