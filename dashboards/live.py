@@ -131,6 +131,9 @@ class _Rig:
 Ask = Callable[[str], dict[str, Any] | None]
 
 
+PREFETCHED = ("ft", "mocap", "tactile", "kinect", "robot")  # static answers, not "session"
+
+
 class LiveView:
     """A live view into ``target``; use as a context manager, feed it with :meth:`subscribe`
     (a zenoh session's samples), :meth:`offer` (samples made in this process) or
@@ -154,6 +157,9 @@ class LiveView:
         self._recordings: list[_Recording] = []
         self._subs: list[Any] = []
         self._ask: Ask | None = None
+        # devices' @info answers asked (without waiting) when a rig's START goes by: the
+        # drain may reach a session's samples after its rig left, with no one to answer
+        self._prefetched: dict[tuple[str, str], dict[str, Any]] = {}
         self._viewer = Viewer(target)
         self._threads: list[threading.Thread] = []
         self._last_note = 0.0
@@ -255,9 +261,34 @@ class LiveView:
                 return None
             return None
 
+        def prefetch(rig: str, device: str) -> None:
+            def on_reply(reply: Any) -> None:
+                try:
+                    data = json.loads(reply.ok.payload.to_bytes()) if reply.ok else None
+                except ValueError:
+                    return
+                if isinstance(data, dict):
+                    self._prefetched[rig, device] = data
+
+            try:
+                session.get(f"pbd/{rig}/@info/{device}", zenoh.handlers.Callback(on_reply),
+                            timeout=INFO_TIMEOUT_S)
+            except zenoh.ZError:
+                pass
+
+        def on_session(sample: Any) -> None:
+            try:
+                ev = schemas.SessionEvent.FromString(sample.payload.to_bytes())
+            except Exception:  # noqa: BLE001 - someone else's payload: the drain shows it
+                return
+            if ev.kind == schemas.SessionEvent.START:
+                for device in PREFETCHED:
+                    prefetch(str(sample.key_expr).split("/")[1], device)
+
         self._ask = ask
         sub = session.declare_subscriber(keys, self.on_sample)
         self._subs.append(sub)
+        self._subs.append(session.declare_subscriber("pbd/*/session", on_session))
         return sub
 
     def unsubscribe(self, sub: Any) -> None:
@@ -492,8 +523,10 @@ class LiveView:
         if device in rig.offered:
             return rig.offered[device]
         if device not in rig.info:
-            rig.info[device] = (self._ask(f"pbd/{rig.name}/@info/{device}") or {}
-                                if self._ask is not None else {})
+            known = self._prefetched.get((rig.name, device))
+            rig.info[device] = known if known is not None else (
+                self._ask(f"pbd/{rig.name}/@info/{device}") or {}
+                if self._ask is not None else {})
         return rig.info[device]
 
     # -- viewer thread -------------------------------------------------------------------

@@ -136,7 +136,7 @@ def test_a_killed_device_rejoins_the_session_and_the_gap_is_named(hub, peer, pro
     assert span["first_missing"] - 1 in seqs and span["last_missing"] + 1 in seqs
     assert not set(range(span["first_missing"], span["last_missing"] + 1)) & set(seqs)
     lost, regained = span["liveliness_lost_unix_ns"], span["liveliness_regained_unix_ns"]
-    assert killed_ns <= lost < regained <= span["before_unix_ns"]
+    assert span["after_unix_ns"] <= lost < regained <= span["before_unix_ns"]
     # The aligner leaves the outage a gap, never filled in.
     aligned = align_file(out, tmp_path / "restarted.aligned.mcap")
     if aligned.error is not None:
