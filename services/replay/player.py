@@ -136,6 +136,7 @@ class _Runner:
         self.totals = np.bincount(sched.stream, minlength=len(sched.streams))
         self.loop = self.pos = 0
         self.extra: dict[str, int] = {}  # interrupted STOPs, which the file does not hold
+        self.stopped = False  # a STOP went out: recorders may have left on it
         self.open: dict[int, schemas.SessionEvent] = {}  # stream -> START not yet stopped
         self.events_sent: dict[int, int] = {}
         self.next_status = 0
@@ -174,7 +175,8 @@ class _Runner:
                 self.loop, self.pos = loop + 1, 0
                 res.loops = loop + 1
                 res.publish_s = (time.perf_counter_ns() - t_first) / 1e9
-                self._drained()
+                # a recorder --until-stop leaves once it filed a STOP: not waited for then
+                self._drained(after_stop=self.stopped)
         finally:
             if self.pos:  # cut short: the time played and the wall time so far
                 res.publish_s = (time.perf_counter_ns() - t_first) / 1e9
@@ -253,6 +255,7 @@ class _Runner:
             self.open[w] = schemas.SessionEvent.FromString(self.payloads[i])
         elif kind == _STOP:
             self.open.pop(w, None)
+            self.stopped = True
             self.base += self._drained(after_stop=True)
 
     def _drained(self, after_stop: bool = False) -> int:
