@@ -27,10 +27,11 @@ import tempfile
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 from mcap.reader import make_reader
 
-from recorder.capture import Capture, CaptureConfig, CaptureStatus, recorders_filed
+from recorder.capture import Capture, CaptureConfig, recorders_filed
 from recorder.recover import recover
 from services.sensors.rig import DeviceNode, RigConfig, run_rig
 from services.transport import TransportConfig, free_loopback_endpoint, open_session
@@ -106,21 +107,28 @@ def device_restart_gap(folder: Path, away_s: float) -> dict[str, float]:
                 node.start()
                 rig.join(300)
                 node.join(60)
-            final = cap.close()
+            cap.close()
         finally:
             if ft.poll() is None:
                 ft.kill()
-    return _gap(final, key)
+    return _gap(folder / "device.mcap", key)
 
 
-def _gap(final: CaptureStatus, key: str) -> dict[str, float]:
-    stream = next(s for s in final.streams if s.key == key)
-    span = max(stream.missing_spans, key=lambda s: s["last_missing"] - s["first_missing"])
-    lost = next(e for e in final.liveliness[f"pbd/{key.split('/')[1]}/@alive/ft"]
-                if span["after_unix_ns"] <= (e["lost_unix_ns"] or 0) <= span["before_unix_ns"])
-    regained = lost["regained_unix_ns"] or 0
+def _recording_stats(path: Path) -> dict[str, Any]:
+    with open(path, "rb") as f:
+        meta = {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}
+    return {k: json.loads(v) for k, v in meta["recording_stats"].items()
+            if k in ("streams", "sessions")}
+
+
+def _gap(path: Path, key: str) -> dict[str, float]:
+    """The longest missing span of ``key`` and its liveliness outage, as the recorder's
+    ``recording_stats`` names them."""
+    stream = next(s for s in _recording_stats(path)["streams"] if s["key"] == key)
+    span = max(stream["missing_spans"], key=lambda s: s["last_missing"] - s["first_missing"])
     return {"gap_s": (span["before_unix_ns"] - span["after_unix_ns"]) / 1e9,
-            "away_s": (regained - (lost["lost_unix_ns"] or 0)) / 1e9,
+            "away_s": (span["liveliness_regained_unix_ns"]
+                       - span["liveliness_lost_unix_ns"]) / 1e9,
             "samples_missing": span["last_missing"] - span["first_missing"] + 1}
 
 
@@ -155,10 +163,7 @@ def network_cut(folder: Path, cut_s: float) -> dict[str, float]:
         restored_ns = time.time_ns()
         rig.communicate(timeout=300)
         rec.wait(timeout=300)
-    with open(out, "rb") as f:
-        meta = {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}
-    stats = {k: json.loads(v) for k, v in meta["recording_stats"].items()
-             if k in ("streams", "sessions")}
+    stats = _recording_stats(out)
     (session,) = stats["sessions"]
     key = "pbd/cut/ft/wrench"
     published = session.get("published", {}).get(key, 0)

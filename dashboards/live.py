@@ -33,12 +33,15 @@ from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import rerun as rr
 import rerun.blueprint as rrb
 
 import schemas
+
+if TYPE_CHECKING:
+    from recorder.capture import InfoAsks
 from dashboards.live_families import (
     DROPPED,
     LIVE_LOG,
@@ -131,9 +134,6 @@ class _Rig:
 Ask = Callable[[str], dict[str, Any] | None]
 
 
-PREFETCHED = ("ft", "mocap", "tactile", "kinect", "robot")  # static answers, not "session"
-
-
 class LiveView:
     """A live view into ``target``; use as a context manager, feed it with :meth:`subscribe`
     (a zenoh session's samples), :meth:`offer` (samples made in this process) or
@@ -159,7 +159,7 @@ class LiveView:
         self._ask: Ask | None = None
         # devices' @info answers asked (without waiting) when a rig's START goes by: the
         # drain may reach a session's samples after its rig left, with no one to answer
-        self._prefetched: dict[tuple[str, str], dict[str, Any]] = {}
+        self._prefetch: InfoAsks | None = None
         self._viewer = Viewer(target)
         self._threads: list[threading.Thread] = []
         self._last_note = 0.0
@@ -261,31 +261,20 @@ class LiveView:
                 return None
             return None
 
-        def prefetch(rig: str, device: str) -> None:
-            def on_reply(reply: Any) -> None:
-                try:
-                    data = json.loads(reply.ok.payload.to_bytes()) if reply.ok else None
-                except ValueError:
-                    return
-                if isinstance(data, dict):
-                    self._prefetched[rig, device] = data
-
-            try:
-                session.get(f"pbd/{rig}/@info/{device}", zenoh.handlers.Callback(on_reply),
-                            timeout=INFO_TIMEOUT_S)
-            except zenoh.ZError:
-                pass
-
         def on_session(sample: Any) -> None:
             try:
                 ev = schemas.SessionEvent.FromString(sample.payload.to_bytes())
             except Exception:  # noqa: BLE001 - someone else's payload: the drain shows it
                 return
             if ev.kind == schemas.SessionEvent.START:
-                for device in PREFETCHED:
-                    prefetch(str(sample.key_expr).split("/")[1], device)
+                rig = str(sample.key_expr).split("/")[1]
+                for device in INFO_DEVICES:
+                    asks.ask(f"pbd/{rig}/@info/{device}")
+
+        from recorder.capture import INFO_DEVICES, InfoAsks
 
         self._ask = ask
+        self._prefetch = asks = InfoAsks(session)
         sub = session.declare_subscriber(keys, self.on_sample)
         self._subs.append(sub)
         self._subs.append(session.declare_subscriber("pbd/*/session", on_session))
@@ -523,10 +512,10 @@ class LiveView:
         if device in rig.offered:
             return rig.offered[device]
         if device not in rig.info:
-            known = self._prefetched.get((rig.name, device))
+            selector = f"pbd/{rig.name}/@info/{device}"
+            known = self._prefetch.peek(selector) if self._prefetch is not None else None
             rig.info[device] = known if known is not None else (
-                self._ask(f"pbd/{rig.name}/@info/{device}") or {}
-                if self._ask is not None else {})
+                self._ask(selector) or {} if self._ask is not None else {})
         return rig.info[device]
 
     # -- viewer thread -------------------------------------------------------------------

@@ -128,7 +128,7 @@ class Capture:
         self._sessions: dict[tuple[str, str, int], dict[str, object]] = {}
         self._device_info: dict[tuple[str, str], dict[str, object]] = {}
         self._alive = _Liveliness()
-        self._asks = _Asks(session)
+        self._asks = InfoAsks(session)
         # sessions whose @info/session answer (the simulator's ground truth) is awaited
         self._truths: list[tuple[str, str]] = []
         self._last_channel: dict[str, tuple[zenoh.Encoding, Channel]] = {}
@@ -326,7 +326,7 @@ class Capture:
             truth = (f"{prefix}/@info/session", f"{ev.session_id}@{ev.anchor_unix_ns}")
             self._asks.ask(*truth)
             self._truths.append(truth)
-            for device in DEVICES:  # the first samples find their channel metadata asked
+            for device in INFO_DEVICES:  # the first samples find their metadata asked
                 if (ev.rig, device) not in self._device_info:
                     self._asks.ask(f"{prefix}/@info/{device}")
         elif ev.kind == schemas.SessionEvent.STOP:
@@ -414,13 +414,14 @@ class Capture:
 _SESSION_ENCODING = schemas.encoding_for(schemas.SessionEvent)
 
 
-DEVICES = ("ft", "mocap", "tactile", "kinect", "robot")
+# the devices whose @info a rig's START has asked, as their first samples will need it
+INFO_DEVICES = ("ft", "mocap", "tactile", "kinect", "robot")
 
 
-class _Asks:
-    """``@info`` queries off the writer thread: each asked once, its first JSON object
-    answer kept. ``tag`` tells apart asks of one selector at different times (one
-    session's ground truth from the next's)."""
+class InfoAsks:
+    """``@info`` queries that never block the asker (the recorder's writer, the live
+    view): each asked once, its first JSON object answer kept. ``tag`` tells apart asks
+    of one selector at different times (one session's ground truth from the next's)."""
 
     def __init__(self, session: zenoh.Session) -> None:
         self._session = session
@@ -457,9 +458,14 @@ class _Asks:
         return self.ask(selector, tag).wait(wait_s)
 
     def answer(self, selector: str, tag: str = "",
-               wait_s: float = INFO_TIMEOUT_S) -> dict[str, object] | None:
-        """The answer, waiting up to ``wait_s`` (plus the query's own timeout's margin)."""
-        self.ask(selector, tag).wait(wait_s + 0.5)
+               wait_s: float = INFO_TIMEOUT_S + 0.5) -> dict[str, object] | None:
+        """The answer, asked if it was not, waiting up to ``wait_s`` (by default the query's
+        own timeout and a margin)."""
+        self.ask(selector, tag).wait(wait_s)
+        return self.peek(selector, tag)
+
+    def peek(self, selector: str, tag: str = "") -> dict[str, object] | None:
+        """The answer if one came, without asking."""
         with self._lock:
             return self._answers.get((selector, tag))
 
